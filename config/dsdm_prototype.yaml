@@ -1,0 +1,75 @@
+# DSDM prototype parameters: the seed's Table I (1:23 / 1:474, 2 / 14 N*m, 220 / 10 RPM,
+# 0.004 / 0.22 kg*m^2) and DESIGN.md §3, in SI units. One file for all nodes:
+#   dsdm_driver uses plant.* (its model) and driver.*; dsdm_sim_node uses plant.* (the "true"
+#   plant) and sim.*. Loaded and validated by dsdm_driver/params.py: every key of a section a node
+#   uses must be present, with the right type and a physically possible value.
+# It is also a valid ROS 2 parameter file (ros2 run ... --ros-args --params-file THIS).
+/**:
+  ros__parameters:
+    plant:
+      # --- gearing (seed eq. kinematic: w1/R1 + w2/R2 = w_o) ---
+      r1: 23.0                  # [-] overall reduction M1 -> output (HS ratio; hardware 23.2 = 5.8*4)
+      r2: 474.0                 # [-] overall reduction M2 -> output (HF ratio; 474 = 123*52/18*4/3)
+      # --- inertias, motor side for M1/M2 (I1, I2) and output side (I_o) ---
+      i1: 9.64e-7               # [kg*m^2] M1 rotor; R2^2*I2/(R1^2*I1) = 425 forces I1 = I2
+      i2: 9.64e-7               # [kg*m^2] M2 rotor; HF inertia I_o + R2^2*I2 = 0.22
+      io: 3.49e-3               # [kg*m^2] output; HS inertia I_o + series(R1^2 I1, R2^2 I2) = 0.004
+      # --- viscous damping (not in the seed; chosen so the table's top speeds hold) ---
+      b1: 5.0e-6                # [N*m*s/rad] M1 port
+      b2: 3.8e-6                # [N*m*s/rad] M2 port
+      bo: 2.04e-3               # [N*m*s/rad] output port
+      # --- motors: linear torque-speed envelope |tau| <= stall*(1 - |w|/no_load) when driving ---
+      m1_stall_torque: 0.0869565     # [N*m] 2 N*m / 23 at the output in HS
+      m1_no_load_speed: 560.0        # [rad/s] top speed 530 rad/s (220 RPM * 23) with damping
+      m2_stall_torque: 0.0295359     # [N*m] 14 N*m / 474 at the output in HF
+      m2_no_load_speed: 530.0        # [rad/s] top speed 496 rad/s (10 RPM * 474) with damping
+      m1_coulomb_friction: 0.0       # [N*m] dry friction at M1 (0 = none)
+      m2_coulomb_friction: 0.0       # [N*m] dry friction at M2 (0 = none)
+      # --- brake on M1 (power-off, spring-applied: closes without power) ---
+      brake_engage_delay: 0.015      # [s] from engage request to M1 locked
+      brake_release_delay: 0.020     # [s] from release request to M1 free
+      brake_holding_torque: 1.0      # [N*m] at M1; must exceed (R2/R1)*m2_stall_torque = 0.61
+      brake_slip_torque: 0.8         # [N*m] kinetic friction of a slipping brake, <= holding
+      # --- encoders ---
+      m1_encoder_ticks: 2000         # [ticks/turn] M1 (quadrature counts)
+      m2_encoder_ticks: 2000         # [ticks/turn] M2
+
+    driver:
+      control_rate: 1000.0           # [Hz] control loop rate (realtime pacing)
+      pacing: "realtime"             # "realtime": own 1 kHz loop on absolute deadlines;
+                                     # "feedback": one control step per feedback (lockstep sim)
+      autostart: true                # [bool] configure and activate at start-up
+      m1_torque_limit: 0.0869565     # [N*m] never command more than this on M1 (<= m1_stall_torque)
+      m2_torque_limit: 0.0295359     # [N*m] never command more than this on M2 (<= m2_stall_torque)
+      w_eps: 10.0                    # [rad/s] |w1| below which the brake may be engaged (sync done)
+      preparation_enabled: true      # [bool] low-gain w1 -> w1_d speed loop in HS (seed eq. prep)
+      preparation_gain: 20.0         # [1/s] bandwidth C of the preparation loop on w1
+      sync_gain: 300.0               # [1/s] bandwidth C of the synchronisation loop on w1
+      sync_timeout: 0.5              # [s] down-shift request -> |w1| < w_eps, else the policy below
+      sync_timeout_policy: "stay_high_speed"  # "stay_high_speed": abort the shift, stay in HS,
+                                     # report it; "fault": latch a fault (zero torque, brake engaged)
+      engage_timeout: 0.060          # [s] brake request -> engaged (sensed, or w1 held at 0)
+      command_timeout: 0.2           # [s] no valid command for this long -> tau_d = 0, mode kept
+      feedback_timeout: 0.010        # [s] no feedback for this long -> FAULT
+      auto_downshift_on_contact: true    # [bool] the contact detector requests HF by itself
+      contact_velocity_drop: 0.5     # [rad/s] output velocity drop within the window => contact
+      contact_window: 0.004          # [s] window of the output velocity drop test
+      contact_min_speed: 0.3         # [rad/s] detector armed only above this output speed
+      joint_name: "dsdm_joint"       # sensor_msgs/JointState name of the output joint
+      joint_state_rate: 100.0        # [Hz] joint_states publication rate (<= control_rate)
+
+    sim:
+      pacing: "lockstep"             # "realtime": 1 kHz on absolute deadlines; "lockstep": feedback
+                                     # k, wait for the effort answering k, integrate one period
+      rate: 1000.0                   # [Hz] simulation / feedback rate
+      substeps: 20                   # [-] integration sub-steps per period (>= 10)
+      effort_timeout: 0.020          # [s] drive watchdog: no effort -> zero torque, brake engaged
+      lockstep_timeout: 0.5          # [s wall] lockstep: wait this long for an answer, then step
+      brake_sensed: true             # [bool] feedback reports the brake state (a sensor exists)
+      velocity_filter_cutoff: 300.0  # [Hz] first-order filter on finite-difference velocity (0 = raw)
+      velocity_noise: 0.0            # [rad/s] std of white noise added to velocity estimates
+      encoder_noise_ticks: 0         # [ticks] uniform +-N tick noise on encoder angles (0 = none)
+      latency_periods: 0             # [-] feedback delayed by this many whole periods
+      seed: 1                        # [-] noise seed (runs are bit-identical for equal seeds)
+      scenario: ""                   # scenario name in config/scenarios or a path; "" = free motion
+      publish_clock: true            # [bool] publish /clock (lockstep) so use_sim_time nodes follow

@@ -1,0 +1,429 @@
+"""The DSDM parameter set: schema, loading and validation, in one place (no ROS imports).
+
+The values live in `config/dsdm_prototype.yaml` (a ROS 2 parameter file, `/**: ros__parameters:`);
+this module knows every key's type, unit, range and meaning, and checks a file or a single runtime
+change against them. Nodes declare their ROS parameters from `SPECS` (see `ros_params.py`), so the
+descriptors shown by `ros2 param describe` and the checks here cannot drift apart.
+
+Sections: `plant.*` (physics, used by the driver's model and by the sim as the true plant),
+`driver.*` (dsdm_driver only), `sim.*` (dsdm_sim_node only).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, fields
+from typing import Any, Iterable, Mapping, Optional
+
+import yaml
+
+__all__ = [
+    'ParameterError', 'ParamSpec', 'SPECS', 'SPEC_BY_NAME', 'PlantParams', 'DriverParams',
+    'SimParams', 'load_parameter_file', 'default_parameter_file', 'validate_value',
+    'validate_set', 'plant_params', 'driver_params', 'sim_params', 'load_defaults',
+]
+
+
+class ParameterError(ValueError):
+    """A parameter file or value is unusable; the message names the key and the reason."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str                      # dotted name, e.g. 'plant.r1'
+    kind: type                     # float, int, bool or str
+    unit: str                      # SI unit, '-' for dimensionless
+    description: str
+    low: Optional[float] = None    # inclusive unless low_open
+    high: Optional[float] = None   # inclusive
+    low_open: bool = False         # True: value must be > low
+    choices: tuple = ()            # allowed strings
+    runtime: bool = False          # may be changed while the node runs
+
+    @property
+    def section(self) -> str:
+        return self.name.split('.', 1)[0]
+
+    @property
+    def key(self) -> str:
+        return self.name.split('.', 1)[1]
+
+    def describe(self) -> str:
+        rng = ''
+        if self.choices:
+            rng = ' one of ' + ', '.join(repr(c) for c in self.choices)
+        elif self.low is not None or self.high is not None:
+            lo = '-inf' if self.low is None else repr(self.low)
+            hi = 'inf' if self.high is None else repr(self.high)
+            rng = f" in {'(' if self.low_open else '['}{lo}, {hi}]"
+        return f'{self.description} [{self.unit}]{rng}'
+
+
+def _f(name, unit, desc, low=None, high=None, low_open=False, runtime=False):
+    return ParamSpec(name, float, unit, desc, low, high, low_open, (), runtime)
+
+
+def _i(name, unit, desc, low=None, high=None, runtime=False):
+    return ParamSpec(name, int, unit, desc, low, high, False, (), runtime)
+
+
+def _b(name, desc, runtime=False):
+    return ParamSpec(name, bool, 'bool', desc, runtime=runtime)
+
+
+def _s(name, desc, choices=(), runtime=False):
+    return ParamSpec(name, str, '-', desc, choices=tuple(choices), runtime=runtime)
+
+
+SPECS: tuple[ParamSpec, ...] = (
+    # ---- plant: physics (seed §Modeling), shared by the driver's model and the sim ----
+    _f('plant.r1', '-', 'overall reduction ratio M1 -> output (HS)', 1.0, 1e5),
+    _f('plant.r2', '-', 'overall reduction ratio M2 -> output (HF), > r1', 1.0, 1e5),
+    _f('plant.i1', 'kg*m^2', 'M1 rotor inertia (motor side)', 0.0, 1.0, low_open=True),
+    _f('plant.i2', 'kg*m^2', 'M2 rotor inertia (motor side)', 0.0, 1.0, low_open=True),
+    _f('plant.io', 'kg*m^2', 'output inertia', 0.0, 100.0, low_open=True),
+    _f('plant.b1', 'N*m*s/rad', 'M1 port viscous damping', 0.0, 1.0),
+    _f('plant.b2', 'N*m*s/rad', 'M2 port viscous damping', 0.0, 1.0),
+    _f('plant.bo', 'N*m*s/rad', 'output port viscous damping', 0.0, 100.0),
+    _f('plant.m1_stall_torque', 'N*m', 'M1 stall torque (torque-speed envelope at 0 speed)',
+       0.0, 100.0, low_open=True),
+    _f('plant.m1_no_load_speed', 'rad/s', 'M1 no-load speed (envelope reaches 0 torque)',
+       0.0, 1e5, low_open=True),
+    _f('plant.m2_stall_torque', 'N*m', 'M2 stall torque', 0.0, 100.0, low_open=True),
+    _f('plant.m2_no_load_speed', 'rad/s', 'M2 no-load speed', 0.0, 1e5, low_open=True),
+    _f('plant.m1_coulomb_friction', 'N*m', 'M1 dry friction (0 = none)', 0.0, 100.0),
+    _f('plant.m2_coulomb_friction', 'N*m', 'M2 dry friction (0 = none)', 0.0, 100.0),
+    _f('plant.brake_engage_delay', 's', 'brake engage request -> M1 locked', 0.0, 1.0),
+    _f('plant.brake_release_delay', 's', 'brake release request -> M1 free', 0.0, 1.0),
+    _f('plant.brake_holding_torque', 'N*m', 'static holding torque of the brake at M1',
+       0.0, 1000.0, low_open=True),
+    _f('plant.brake_slip_torque', 'N*m', 'kinetic friction torque of a slipping brake at M1',
+       0.0, 1000.0, low_open=True),
+    _i('plant.m1_encoder_ticks', 'ticks/turn', 'M1 encoder resolution', 1, 1 << 30),
+    _i('plant.m2_encoder_ticks', 'ticks/turn', 'M2 encoder resolution', 1, 1 << 30),
+
+    # ---- driver ----
+    _f('driver.control_rate', 'Hz', 'control loop rate', 10.0, 10000.0),
+    _s('driver.pacing', 'realtime: own loop on absolute deadlines; feedback: one step per '
+       'feedback message (lockstep sim)', ('realtime', 'feedback')),
+    _b('driver.autostart', 'configure and activate at start-up'),
+    _f('driver.m1_torque_limit', 'N*m', 'largest |torque| ever commanded on M1 (<= m1 stall)',
+       0.0, 100.0, low_open=True, runtime=True),
+    _f('driver.m2_torque_limit', 'N*m', 'largest |torque| ever commanded on M2 (<= m2 stall)',
+       0.0, 100.0, low_open=True, runtime=True),
+    _f('driver.w_eps', 'rad/s', '|w1| below which the brake may be engaged', 0.0, 1e4,
+       low_open=True, runtime=True),
+    _b('driver.preparation_enabled', 'low-gain nullspace speed loop on w1 in HS (seed eq. prep)',
+       runtime=True),
+    _f('driver.preparation_gain', '1/s', 'bandwidth of the preparation loop on w1', 0.0, 1e4,
+       runtime=True),
+    _f('driver.sync_gain', '1/s', 'bandwidth of the synchronisation loop on w1', 0.0, 1e5,
+       low_open=True, runtime=True),
+    _f('driver.sync_timeout', 's', 'down-shift request -> |w1| < w_eps, else sync_timeout_policy',
+       0.0, 60.0, low_open=True, runtime=True),
+    _s('driver.sync_timeout_policy', 'on sync timeout: abort and stay in HS (reported), or fault',
+       ('stay_high_speed', 'fault'), runtime=True),
+    _f('driver.engage_timeout', 's', 'brake request -> engaged, else fault', 0.0, 10.0,
+       low_open=True, runtime=True),
+    _f('driver.command_timeout', 's', 'no valid command -> tau_d = 0 (mode kept)', 0.0, 60.0,
+       low_open=True, runtime=True),
+    _f('driver.feedback_timeout', 's', 'no feedback -> fault (zero torque, brake engaged)',
+       0.0, 10.0, low_open=True, runtime=True),
+    _b('driver.auto_downshift_on_contact', 'contact detection requests HF by itself',
+       runtime=True),
+    _f('driver.contact_velocity_drop', 'rad/s', 'output velocity drop within contact_window '
+       'that signals a contact', 0.0, 1e3, low_open=True, runtime=True),
+    _f('driver.contact_window', 's', 'window of the contact velocity-drop test', 0.0, 1.0,
+       low_open=True, runtime=True),
+    _f('driver.contact_min_speed', 'rad/s', 'contact detector armed above this output speed',
+       0.0, 1e3, runtime=True),
+    _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint'),
+    _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
+       low_open=True),
+
+    # ---- sim ----
+    _s('sim.pacing', 'realtime: 1 kHz on absolute deadlines; lockstep: wait for each answer',
+       ('realtime', 'lockstep')),
+    _f('sim.rate', 'Hz', 'simulation and feedback rate', 10.0, 10000.0),
+    _i('sim.substeps', '-', 'integration sub-steps per period', 10, 10000),
+    _f('sim.effort_timeout', 's', 'drive watchdog: no effort -> zero torque, brake engaged',
+       0.0, 10.0, low_open=True, runtime=True),
+    _f('sim.lockstep_timeout', 's', 'lockstep: wall time to wait for an answer before stepping '
+       'without one', 0.0, 60.0, low_open=True, runtime=True),
+    _b('sim.brake_sensed', 'feedback reports the sensed brake state'),
+    _f('sim.velocity_filter_cutoff', 'Hz', 'first-order filter on finite-difference velocity '
+       '(0 = raw)', 0.0, 1e5),
+    _f('sim.velocity_noise', 'rad/s', 'std of noise on velocity estimates', 0.0, 1e4),
+    _i('sim.encoder_noise_ticks', 'ticks', 'uniform +-N tick noise on encoder angles', 0, 1000),
+    _i('sim.latency_periods', '-', 'feedback delayed by this many periods', 0, 1000),
+    _i('sim.seed', '-', 'noise seed', 0, (1 << 31) - 1),
+    _s('sim.scenario', 'scenario name in config/scenarios, or a path; empty = free motion'),
+    _b('sim.publish_clock', 'publish /clock (lockstep)'),
+)
+
+SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
+
+
+# ------------------------------------------------------------------------------------------
+# Typed views of the sections. Field names equal the keys of the section.
+
+@dataclass(frozen=True)
+class PlantParams:
+    r1: float
+    r2: float
+    i1: float
+    i2: float
+    io: float
+    b1: float
+    b2: float
+    bo: float
+    m1_stall_torque: float
+    m1_no_load_speed: float
+    m2_stall_torque: float
+    m2_no_load_speed: float
+    m1_coulomb_friction: float
+    m2_coulomb_friction: float
+    brake_engage_delay: float
+    brake_release_delay: float
+    brake_holding_torque: float
+    brake_slip_torque: float
+    m1_encoder_ticks: int
+    m2_encoder_ticks: int
+
+    def replace(self, **changes) -> 'PlantParams':
+        return _replace(self, changes)
+
+
+@dataclass(frozen=True)
+class DriverParams:
+    control_rate: float
+    pacing: str
+    autostart: bool
+    m1_torque_limit: float
+    m2_torque_limit: float
+    w_eps: float
+    preparation_enabled: bool
+    preparation_gain: float
+    sync_gain: float
+    sync_timeout: float
+    sync_timeout_policy: str
+    engage_timeout: float
+    command_timeout: float
+    feedback_timeout: float
+    auto_downshift_on_contact: bool
+    contact_velocity_drop: float
+    contact_window: float
+    contact_min_speed: float
+    joint_name: str
+    joint_state_rate: float
+
+    def replace(self, **changes) -> 'DriverParams':
+        return _replace(self, changes)
+
+
+@dataclass(frozen=True)
+class SimParams:
+    pacing: str
+    rate: float
+    substeps: int
+    effort_timeout: float
+    lockstep_timeout: float
+    brake_sensed: bool
+    velocity_filter_cutoff: float
+    velocity_noise: float
+    encoder_noise_ticks: int
+    latency_periods: int
+    seed: int
+    scenario: str
+    publish_clock: bool
+
+    def replace(self, **changes) -> 'SimParams':
+        return _replace(self, changes)
+
+
+_SECTION_TYPES = {'plant': PlantParams, 'driver': DriverParams, 'sim': SimParams}
+
+
+def _replace(obj, changes):
+    section = next(k for k, v in _SECTION_TYPES.items() if isinstance(obj, v))
+    values = {f'{section}.{f.name}': getattr(obj, f.name) for f in fields(obj)}
+    for key, value in changes.items():
+        name = f'{section}.{key}'
+        if name not in SPEC_BY_NAME:
+            raise ParameterError(f'{name}: unknown parameter')
+        values[name] = validate_value(name, value)
+    _cross_check(values)
+    return type(obj)(**{f.name: values[f'{section}.{f.name}'] for f in fields(obj)})
+
+
+# Consistency of the dataclasses with the schema (cheap; runs at import).
+for _sec, _cls in _SECTION_TYPES.items():
+    _want = {s.key for s in SPECS if s.section == _sec}
+    _have = {f.name for f in fields(_cls)}
+    assert _want == _have, f'params schema and {_cls.__name__} disagree: {_want ^ _have}'
+
+
+# ------------------------------------------------------------------------------------------
+# Validation
+
+def validate_value(name: str, value: Any) -> Any:
+    """Check one value against its spec; return it converted (int -> float where needed)."""
+    spec = SPEC_BY_NAME.get(name)
+    if spec is None:
+        raise ParameterError(f'{name}: unknown parameter')
+    if spec.kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f'{name}: expected a number [{spec.unit}], got {value!r}')
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParameterError(f'{name}: must be finite, got {value!r}')
+    elif spec.kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ParameterError(f'{name}: expected an integer [{spec.unit}], got {value!r}')
+    elif spec.kind is bool:
+        if not isinstance(value, bool):
+            raise ParameterError(f'{name}: expected true or false, got {value!r}')
+    elif spec.kind is str:
+        if not isinstance(value, str):
+            raise ParameterError(f'{name}: expected a string, got {value!r}')
+        if spec.choices and value not in spec.choices:
+            raise ParameterError(f'{name}: must be one of {", ".join(spec.choices)}, '
+                                 f'got {value!r}')
+    if spec.kind in (float, int):
+        if spec.low is not None and (value <= spec.low if spec.low_open else value < spec.low):
+            raise ParameterError(f'{name}: {value!r} {spec.unit} is out of range; must be '
+                                 f'{">" if spec.low_open else ">="} {spec.low!r}')
+        if spec.high is not None and value > spec.high:
+            raise ParameterError(f'{name}: {value!r} {spec.unit} is out of range; must be '
+                                 f'<= {spec.high!r}')
+    return value
+
+
+def _cross_check(values: Mapping[str, Any]) -> None:
+    """Constraints between keys (only those whose keys are all present)."""
+    def has(*names):
+        return all(n in values for n in names)
+
+    if has('plant.r1', 'plant.r2') and not values['plant.r1'] < values['plant.r2']:
+        raise ParameterError(f"plant.r2: must be larger than plant.r1 (the HF ratio is the large "
+                             f"one), got r1={values['plant.r1']}, r2={values['plant.r2']}")
+    if has('plant.brake_slip_torque', 'plant.brake_holding_torque') and \
+            values['plant.brake_slip_torque'] > values['plant.brake_holding_torque']:
+        raise ParameterError('plant.brake_slip_torque: must not exceed plant.brake_holding_torque')
+    for m in ('m1', 'm2'):
+        lim, stall = f'driver.{m}_torque_limit', f'plant.{m}_stall_torque'
+        if has(lim, stall) and values[lim] > values[stall] * (1 + 1e-9):
+            raise ParameterError(f'{lim}: {values[lim]} N*m exceeds {stall} = {values[stall]} N*m')
+    if has('driver.joint_state_rate', 'driver.control_rate') and \
+            values['driver.joint_state_rate'] > values['driver.control_rate']:
+        raise ParameterError('driver.joint_state_rate: must not exceed driver.control_rate')
+    if has('driver.engage_timeout', 'plant.brake_engage_delay') and \
+            values['driver.engage_timeout'] <= values['plant.brake_engage_delay']:
+        raise ParameterError('driver.engage_timeout: must be longer than plant.brake_engage_delay')
+    if has('driver.feedback_timeout', 'driver.control_rate') and \
+            values['driver.feedback_timeout'] < 2.0 / values['driver.control_rate']:
+        raise ParameterError('driver.feedback_timeout: must cover at least two control periods')
+
+
+def validate_set(values: Mapping[str, Any], sections: Iterable[str]) -> dict[str, Any]:
+    """Validate a flat {name: value} mapping holding every key of `sections`.
+
+    Unknown keys in those sections, missing keys, wrong types, out-of-range values and
+    inconsistent combinations raise ParameterError naming the key. Keys of other sections are
+    ignored (one file serves the driver and the sim). Returns the converted values of `sections`.
+    """
+    sections = tuple(sections)
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        if name.split('.', 1)[0] not in sections:
+            continue
+        out[name] = validate_value(name, value)
+    for spec in SPECS:
+        if spec.section in sections and spec.name not in out:
+            raise ParameterError(f'{spec.name}: missing ({spec.describe()})')
+    _cross_check(out)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Files
+
+def _flatten(prefix: str, tree: Any, out: dict[str, Any]) -> None:
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            _flatten(f'{prefix}.{k}' if prefix else str(k), v, out)
+    else:
+        out[prefix] = tree
+
+
+def read_parameter_file(path: str) -> dict[str, Any]:
+    """Read a ROS 2 parameter file into a flat {dotted name: value} dict (no validation)."""
+    try:
+        with open(path, encoding='utf-8') as f:
+            doc = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise ParameterError(f'{path}: parameter file not found') from None
+    except OSError as e:
+        raise ParameterError(f'{path}: cannot read: {e.strerror}') from None
+    except yaml.YAMLError as e:
+        raise ParameterError(f'{path}: not valid YAML: {e}') from None
+    if not isinstance(doc, dict) or not doc:
+        raise ParameterError(f'{path}: expected a ROS 2 parameter file '
+                             "('/**:' -> 'ros__parameters:' -> parameters)")
+    flat: dict[str, Any] = {}
+    for node_key, body in doc.items():
+        if not isinstance(body, dict) or 'ros__parameters' not in body:
+            raise ParameterError(f"{path}: '{node_key}' has no 'ros__parameters' mapping")
+        _flatten('', body['ros__parameters'], flat)
+    return flat
+
+
+def load_parameter_file(path: str, sections: Iterable[str] = ('plant', 'driver', 'sim'),
+                        overrides: Optional[Mapping[str, Any]] = None) -> dict[str, Any]:
+    """Load and validate `path` for `sections`; `overrides` (flat names) win over the file."""
+    flat = read_parameter_file(path)
+    if overrides:
+        flat.update(overrides)
+    try:
+        return validate_set(flat, sections)
+    except ParameterError as e:
+        raise ParameterError(f'{path}: {e}') from None
+
+
+def default_parameter_file() -> str:
+    """The installed prototype file, or the source tree's when running from a checkout."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        path = os.path.join(get_package_share_directory('dsdm_driver'), 'config',
+                            'dsdm_prototype.yaml')
+        if os.path.isfile(path):
+            return path
+    except Exception:  # noqa: BLE001 - not installed / no ament index: use the source tree
+        pass
+    here = os.path.dirname(os.path.abspath(__file__))
+    return os.path.normpath(os.path.join(here, '..', '..', 'config', 'dsdm_prototype.yaml'))
+
+
+def _section(cls, section: str, values: Mapping[str, Any]):
+    return cls(**{f.name: values[f'{section}.{f.name}'] for f in fields(cls)})
+
+
+def plant_params(values: Mapping[str, Any]) -> PlantParams:
+    return _section(PlantParams, 'plant', values)
+
+
+def driver_params(values: Mapping[str, Any]) -> DriverParams:
+    return _section(DriverParams, 'driver', values)
+
+
+def sim_params(values: Mapping[str, Any]) -> SimParams:
+    return _section(SimParams, 'sim', values)
+
+
+def load_defaults(path: Optional[str] = None):
+    """(PlantParams, DriverParams, SimParams) of the prototype file (or `path`)."""
+    values = load_parameter_file(path or default_parameter_file())
+    return plant_params(values), driver_params(values), sim_params(values)

@@ -1,0 +1,79 @@
+"""ROS 2 parameters of the DSDM nodes, declared from the one schema in `params.py`.
+
+`declare_section_parameters` declares every parameter of the given sections with a descriptor
+(description with unit and range, read-only unless the schema says runtime), using the values
+of the parameter file as defaults, so `--ros-args -p plant.r1:=...` and `--params-file` both work
+and `ros2 param describe` shows units. `RuntimeValidator` checks changes with the same rules
+(`params.validate_value` + the cross-key checks) and refuses bad ones with the reason.
+"""
+from __future__ import annotations
+
+from typing import Any, Iterable, Mapping
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+
+from .params import SPECS, SPEC_BY_NAME, ParameterError, validate_set, validate_value
+
+_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
+          bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING}
+
+
+def descriptor(spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
+                            description=spec.describe(), read_only=not spec.runtime)
+    # ROS ranges are closed; open lower bounds are enforced by the validator instead.
+    if spec.kind is float and spec.low is not None and spec.high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
+                                                     to_value=float(spec.high), step=0.0)]
+    elif spec.kind is int and spec.low is not None and spec.high is not None \
+            and spec.high < (1 << 62):
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                        step=1)]
+    if spec.choices:
+        d.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    return d
+
+
+def declare_section_parameters(node, sections: Iterable[str], defaults: Mapping[str, Any]):
+    """Declare all parameters of `sections`; return the validated {name: value} in force.
+
+    Raises ParameterError (naming the key) if an override given on the command line or in a
+    --params-file is invalid.
+    """
+    sections = tuple(sections)
+    values = {}
+    for spec in SPECS:
+        if spec.section not in sections:
+            continue
+        p = node.declare_parameter(spec.name, defaults[spec.name], descriptor(spec))
+        values[spec.name] = p.value
+    return validate_set(values, sections)
+
+
+class RuntimeValidator:
+    """on_set_parameters callback: validate changes against the schema and the other values."""
+
+    def __init__(self, current: Mapping[str, Any], sections: Iterable[str], on_change=None):
+        self.current = dict(current)
+        self.sections = tuple(sections)
+        self.on_change = on_change   # called with the new full {name: value} once accepted
+
+    def __call__(self, parameters) -> SetParametersResult:
+        proposed = dict(self.current)
+        try:
+            for p in parameters:
+                spec = SPEC_BY_NAME.get(p.name)
+                if spec is None or spec.section not in self.sections:
+                    continue  # not ours (use_sim_time, etc.)
+                if not spec.runtime:
+                    raise ParameterError(f'{p.name}: read-only at runtime (restart the node, or '
+                                         'reconfigure it through its lifecycle)')
+                proposed[p.name] = validate_value(p.name, p.value)
+            proposed = validate_set(proposed, self.sections)
+        except ParameterError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.current = proposed
+        if self.on_change is not None:
+            self.on_change(proposed)
+        return SetParametersResult(successful=True)

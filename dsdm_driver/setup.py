@@ -1,0 +1,28 @@
+import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'dsdm_driver'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # The parameter set lives once, in the repository's top-level config/ (symlinked here).
+        ('share/' + package_name + '/config', sorted(glob.glob('config/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='DSDM ROS 2 team',
+    maintainer_email='dsdm@example.com',
+    description='DSDM actuator driver: model, shift controller, 1 kHz node, bag tools.',
+    license='BSD-3-Clause',
+    entry_points={
+        'console_scripts': [
+            'node = dsdm_driver.driver_node:main',
+        ],
+    },
+)

@@ -1,0 +1,84 @@
+# State of one DSDM actuator as seen and controlled by dsdm_driver.
+#
+# Published by dsdm_driver on `dsdm/state` once per control cycle (1 kHz by default), after the
+# effort for that cycle was sent. Velocities and positions are the driver's estimates from the
+# hardware feedback; torques are what the driver commanded (after saturation).
+# A NaN in a float field means "not available" (e.g. before the first feedback or the first shift).
+
+uint8 MODE_HIGH_SPEED = 1   # brake open, output ratio R1 (same values as Command.MODE_*)
+uint8 MODE_HIGH_FORCE = 2   # brake closed, output ratio R2
+
+uint8 PHASE_DISABLED = 0        # torque off (not enabled / not active); brake engaged (fail-safe)
+uint8 PHASE_HIGH_SPEED = 1      # steady HS: tau_d -> M1, preparation controller on the nullspace
+uint8 PHASE_HIGH_FORCE = 2      # steady HF: brake engaged, tau_d -> M2
+uint8 PHASE_SYNCHRONIZING = 3   # down-shift: high-gain synchronisation drives w1 -> 0, brake open
+uint8 PHASE_ENGAGING = 4        # down-shift: |w1| < w_eps, brake requested, waiting for it to lock
+uint8 PHASE_RELEASING = 5       # up-shift: brake release requested, waiting for it to open
+uint8 PHASE_FAULT = 6           # latched fault: zero torque, brake engaged, until ~/clear_fault
+
+# stamp: sample time of the feedback this state was computed from; frame_id: unused.
+std_msgs/Header header
+# sequence of the ActuatorFeedback this cycle answered
+uint64 feedback_sequence
+
+# actual mode (MODE_*): HIGH_FORCE while the brake is engaged, HIGH_SPEED otherwise
+uint8 mode
+# mode of the last accepted command (MODE_*)
+uint8 mode_commanded
+# controller phase (PHASE_*)
+uint8 phase
+# true when torque is enabled (node active and ~/enable true)
+bool enabled
+
+# brake state used by the controller: sensed when the hardware senses it, else the request
+# delayed by engage_delay / release_delay
+bool brake_engaged
+# brake engage request sent to the hardware this cycle
+bool brake_requested
+
+# output_position [rad] q_o = theta1/R1 + theta2/R2 (encoder-derived)
+float64 output_position
+# output_velocity [rad/s] w_o = w1/R1 + w2/R2
+float64 output_velocity
+# m1_velocity [rad/s] w1, motor side of M1
+float64 m1_velocity
+# m2_velocity [rad/s] w2, motor side of M2
+float64 m2_velocity
+# m1_velocity_target [rad/s] w1_d tracked by the preparation/synchronisation controller;
+# NaN when no speed loop runs (HF, releasing, disabled, fault)
+float64 m1_velocity_target
+
+# m1_torque, m2_torque [N*m]: motor torques sent this cycle (within the motor limits)
+float64 m1_torque
+float64 m2_torque
+# output_torque [N*m]: estimated torque delivered at the output by the main loop,
+# R1*tau_1 (main loop part) in HS, R2*tau_2 in HF; the nullspace term adds none by construction
+float64 output_torque
+# torque_commanded [N*m]: tau_d in force (after validation, clamping and the command watchdog)
+float64 torque_commanded
+
+# contact_detected: the encoder-based contact detector fired this cycle (or is latched while
+# the contact-triggered down-shift runs)
+bool contact_detected
+
+# last_shift_duration [s]: last down-shift, from request to brake engaged; NaN before the first
+float64 last_shift_duration
+# last_sync_duration [s]: last down-shift, from request to |w1| < w_eps (brake requested)
+float64 last_sync_duration
+# shift_count: completed shifts, down and up
+uint32 shift_count
+
+# bad-input counters since start (never reset except by restart)
+uint32 rejected_commands    # commands with a non-finite torque or an unknown mode
+uint32 clamped_commands     # commands whose torque was clamped into the motor limit
+uint32 rejected_feedback    # feedback samples rejected (non-finite, implausible, out of order)
+# command_stale: no valid command for command_timeout; tau_d is held at 0
+bool command_stale
+
+# self-measurement of the control loop
+float64 cycle_period   # [s] time since the previous control cycle started
+float64 compute_time   # [s] time spent computing and publishing this cycle
+uint32 overruns        # missed periods (realtime pacing) since start
+
+# fault: empty when none; otherwise why the driver is in PHASE_FAULT
+string fault

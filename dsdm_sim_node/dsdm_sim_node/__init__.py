@@ -1,0 +1,1 @@
+"""DSDM simulated plant, sim node and experiment runner."""

@@ -1,0 +1,28 @@
+import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'dsdm_sim_node'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        # Scenario files live once, in the repository's top-level config/ (symlinked here).
+        ('share/' + package_name + '/config/scenarios', sorted(glob.glob('config/scenarios/*.yaml'))),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='DSDM ROS 2 team',
+    maintainer_email='dsdm@example.com',
+    description='DSDM simulated plant, sim node and experiment runner.',
+    license='BSD-3-Clause',
+    entry_points={
+        'console_scripts': [
+            'node = dsdm_sim_node.sim_node:main',
+        ],
+    },
+)

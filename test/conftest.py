@@ -1,0 +1,138 @@
+"""Shared test harness.
+
+Tiers (markers): unit tests of the pure modules (no rclpy, no processes); `integration` tests that
+start real node processes over DDS on loopback; `e2e` checks of the main job.
+
+`make test` has sourced the workspace and set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a
+run-specific ROS_DOMAIN_ID. The `procs` fixture starts node processes in their own process group,
+logs their output to a file, and always reaps them (SIGINT, then SIGTERM, then SIGKILL of the
+group), even when the test fails. A session-end check fails the run if any process started here
+is still alive.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, 'test'))
+
+_STARTED: list[subprocess.Popen] = []
+_ns_counter = itertools.count()
+
+
+def pytest_configure(config):
+    config.addinivalue_line('markers', 'integration: starts real node processes over DDS')
+    config.addinivalue_line('markers', 'e2e: end-to-end check of the main job')
+
+
+@pytest.fixture(scope='session', autouse=True)
+def _ros_environment():
+    # Never leave loopback, never share a domain with another run.
+    assert os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST', \
+        'run the tests with `make test` (it sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)'
+    assert os.environ.get('ROS_DOMAIN_ID'), 'run the tests with `make test` (ROS_DOMAIN_ID)'
+    yield
+    alive = [p for p in _STARTED if p.poll() is None]
+    for p in alive:
+        _reap(p)
+    assert not alive, f'processes left running after the tests: {[p.args for p in alive]}'
+
+
+def _reap(p: subprocess.Popen, grace: float = 5.0) -> None:
+    """Stop a process we started and everything in its process group."""
+    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        if p.poll() is not None:
+            break
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            p.wait(wait)
+        except subprocess.TimeoutExpired:
+            continue
+    # the group may still hold children of the leader
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    if p.poll() is None:
+        p.wait(2.0)
+
+
+class Procs:
+    """Start processes for one test; `stop` and the fixture teardown reap them."""
+
+    def __init__(self, tmp_path):
+        self.tmp_path = tmp_path
+        self.procs: list[subprocess.Popen] = []
+        self.logs: dict[int, str] = {}
+
+    def start(self, args, name=None, env=None, **kw) -> subprocess.Popen:
+        name = name or os.path.basename(str(args[0]))
+        log = str(self.tmp_path / f'{name}.{len(self.procs)}.log')
+        out = open(log, 'wb')
+        full_env = dict(os.environ)
+        if env:
+            full_env.update(env)
+        p = subprocess.Popen([str(a) for a in args], stdout=out, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, env=full_env, start_new_session=True,
+                             **kw)
+        out.close()
+        self.procs.append(p)
+        _STARTED.append(p)
+        self.logs[p.pid] = log
+        return p
+
+    def log(self, p) -> str:
+        with open(self.logs[p.pid], 'rb') as f:
+            return f.read().decode(errors='replace')
+
+    def stop(self, p, grace: float = 5.0) -> int:
+        _reap(p, grace)
+        return p.returncode
+
+    def stop_all(self):
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                _reap(p)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    pr = Procs(tmp_path)
+    try:
+        yield pr
+    finally:
+        pr.stop_all()
+
+
+@pytest.fixture
+def namespace():
+    """A namespace unique to this test, so tests never hear each other."""
+    return f'/t{os.getpid()}_{next(_ns_counter)}'
+
+
+def executable(package: str, exe: str) -> str:
+    """Resolve an executable exactly as `ros2 run` does: <package prefix>/lib/<package>/<exe>."""
+    from ament_index_python.packages import get_package_prefix
+    path = os.path.join(get_package_prefix(package), 'lib', package, exe)
+    assert os.path.isfile(path) and os.access(path, os.X_OK), f'{path} is not an executable'
+    return path
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.02, what: str = 'condition'):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
