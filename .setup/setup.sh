@@ -15,6 +15,9 @@ STAMP_FIX="$VENV/.dsdm-cmake-fixed"
 STAMP_BUILD="$top/install/.dsdm-build.sha256"
 LOG_DIR="$top/log/setup"
 mkdir -p "$LOG_DIR"
+# One setup at a time per checkout (parallel make targets, several shells).
+exec 9>"$LOG_DIR/.lock"
+flock 9
 
 say() { printf '[setup] %s\n' "$*"; }
 trap 'printf "[setup] FAILED at line %s: %s\n" "$LINENO" "$BASH_COMMAND" >&2' ERR
@@ -80,7 +83,7 @@ if [ ! -f "$STAMP_BUILD" ] || [ "$(cat "$STAMP_BUILD")" != "$src_sha" ]; then
     unset COLCON_PREFIX_PATH
     "$VENV/bin/colcon" --log-base "$top/log/colcon" build \
       --base-paths dsdm_msgs dsdm_driver dsdm_sim_node \
-      --build-base "$top/build" --install-base "$top/install" \
+      --build-base "$top/build" --install-base "$top/install" --symlink-install \
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       --event-handlers console_direct-
   ) >"$log" 2>&1 || fail "colcon build" "$log"
