@@ -1,0 +1,181 @@
+"""A high-level commander for experiments: plays a (time -> torque, mode, impulse) schedule.
+
+Like the seed's experiments, the high-level loop is open: a constant tau_d with mode changes at
+given times. The commander follows ROS time (sim time from /clock with use_sim_time, wall time
+otherwise) and publishes each command ahead of time, stamped with the instant it takes effect:
+on a grid of `resend_period` and at every segment boundary, up to `lead` seconds ahead. The
+driver applies a queued command when its clock reaches the stamp, so in lockstep the command
+stream hits the same control steps on every run (deterministic), whatever the DDS latency.
+
+Schedule file (YAML): a list of segments, each applying from its time `t` until the next:
+    - {t: 0.0, torque: 0.02, mode: 1, expected_impulse: .nan}   # [s], [N*m], MODE_*, [N*m*s]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from bisect import bisect_right
+
+import rclpy
+import yaml
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.time import Time
+
+from dsdm_driver.qos import COMMAND_QOS
+from dsdm_msgs.msg import Command
+
+VALID_MODES = (Command.MODE_HIGH_SPEED, Command.MODE_HIGH_FORCE)
+
+
+class ScheduleError(ValueError):
+    pass
+
+
+def parse_schedule(segments) -> list[tuple[float, float, int, float]]:
+    """Validate a list of {t, torque, mode[, expected_impulse]} into sorted tuples."""
+    if not isinstance(segments, list) or not segments:
+        raise ScheduleError('schedule: expected a non-empty list of segments')
+    out = []
+    for i, seg in enumerate(segments):
+        if not isinstance(seg, dict):
+            raise ScheduleError(f'schedule[{i}]: expected a mapping with t, torque, mode')
+        unknown = set(seg) - {'t', 'torque', 'mode', 'expected_impulse'}
+        if unknown:
+            raise ScheduleError(f'schedule[{i}]: unknown key(s) {sorted(unknown)}')
+        try:
+            t = float(seg['t'])
+            torque = float(seg['torque'])
+            mode = int(seg['mode'])
+            impulse = float(seg.get('expected_impulse', math.nan))
+        except KeyError as e:
+            raise ScheduleError(f'schedule[{i}]: missing {e.args[0]}') from None
+        except (TypeError, ValueError):
+            raise ScheduleError(f'schedule[{i}]: t, torque, mode must be numbers') from None
+        if not (math.isfinite(t) and t >= 0.0):
+            raise ScheduleError(f'schedule[{i}].t: must be a finite time >= 0 s')
+        if not math.isfinite(torque):
+            raise ScheduleError(f'schedule[{i}].torque: must be finite [N*m]')
+        if mode not in VALID_MODES:
+            raise ScheduleError(f'schedule[{i}].mode: must be 1 (HIGH_SPEED) or 2 (HIGH_FORCE)')
+        out.append((t, torque, mode, impulse))
+    out.sort(key=lambda s: s[0])
+    return out
+
+
+class Schedule:
+    """Segment lookup by time (pure)."""
+
+    def __init__(self, segments):
+        self.segments = parse_schedule(segments)
+        self.times = [s[0] for s in self.segments]
+
+    def at(self, t: float):
+        i = bisect_right(self.times, t) - 1
+        return self.segments[max(i, 0)]
+
+    def stamps_between(self, t0: float, t1: float, grid: float):
+        """Deterministic publication instants in (t0, t1]: the grid plus segment starts."""
+        n0 = math.floor(t0 / grid + 1e-9) + 1
+        n1 = math.floor(t1 / grid + 1e-9)
+        pts = {round(n * grid, 9) for n in range(n0, n1 + 1)}
+        pts.update(t for t in self.times if t0 < t <= t1)
+        return sorted(pts)
+
+
+class CommanderNode(Node):
+    def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float):
+        super().__init__('commander')
+        self.schedule = schedule
+        self.lead = lead
+        self.grid = resend_period
+        self.duration = duration
+        self.pub = self.create_publisher(Command, 'dsdm/command', COMMAND_QOS)
+        self.published_until = -1.0   # [s] last stamp published
+        self.sent = 0
+        self.done = False
+        self.msg = Command()
+        self.timer = self.create_timer(0.005, self._tick)  # ROS time: follows /clock in sim
+
+    def _tick(self):
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if self.pub.get_subscription_count() == 0:
+            return  # nobody listens yet: publishing would be lost (volatile QoS)
+        horizon = now + self.lead
+        if self.duration > 0.0:
+            horizon = min(horizon, self.duration)
+        start = self.published_until
+        if start < 0.0:
+            # first publication: the command in force now, stamped now
+            self._publish(max(now, 0.0))
+            start = max(now, 0.0)
+        for t in self.schedule.stamps_between(start, horizon, self.grid):
+            self._publish(t)
+        self.published_until = max(start, horizon)
+        if self.duration > 0.0 and now >= self.duration:
+            self.done = True
+
+    def _publish(self, t: float):
+        _, torque, mode, impulse = self.schedule.at(t)
+        m = self.msg
+        m.header.stamp = Time(nanoseconds=int(round(t * 1e9))).to_msg()
+        m.torque = torque
+        m.mode = mode
+        m.expected_impulse = impulse
+        self.pub.publish(m)
+        self.sent += 1
+
+
+def _parser():
+    p = argparse.ArgumentParser(
+        prog='ros2 run dsdm_sim_node commander',
+        description='Play a torque/mode schedule on dsdm/command (seed-style open-loop '
+                    'high-level controller). Follows sim time with -p use_sim_time:=true.')
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument('--schedule', help='YAML file: list of {t, torque, mode, expected_impulse}')
+    src.add_argument('--constant', nargs=2, metavar=('TORQUE', 'MODE'),
+                     help='one constant command: tau_d [N*m] and mode (1 = HS, 2 = HF)')
+    p.add_argument('--lead', type=float, default=0.1,
+                   help='publish commands this far ahead of the clock [s] (default 0.1)')
+    p.add_argument('--resend-period', type=float, default=0.01,
+                   help='grid of re-sent commands [s], keeps the driver watchdog fed '
+                        '(default 0.01)')
+    p.add_argument('--duration', type=float, default=0.0,
+                   help='stop publishing after this ROS time [s] (0 = never)')
+    return p
+
+
+def main(argv=None):
+    argv = sys.argv if argv is None else argv
+    args = _parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        if args.schedule:
+            try:
+                with open(args.schedule) as f:
+                    segments = yaml.safe_load(f)
+            except (OSError, yaml.YAMLError) as e:
+                raise ScheduleError(f'{args.schedule}: {e}') from None
+        else:
+            segments = [{'t': 0.0, 'torque': args.constant[0], 'mode': args.constant[1]}]
+        schedule = Schedule(segments)
+        if not (0.0 < args.resend_period <= 1.0) or not (0.0 <= args.lead <= 10.0):
+            raise ScheduleError('--resend-period must be in (0, 1] s and --lead in [0, 10] s')
+    except ScheduleError as e:
+        print(f'commander: {e}', file=sys.stderr)
+        return 2
+    rclpy.init(args=argv)
+    node = CommanderNode(schedule, args.lead, args.resend_period, args.duration)
+    try:
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
