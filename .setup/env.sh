@@ -10,7 +10,10 @@ export VIRTUAL_ENV="$_dsdm_venv"
 export PATH="$_dsdm_venv/bin:$PATH"
 export AMENT_PREFIX_PATH="$_dsdm_venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export CMAKE_PREFIX_PATH="$_dsdm_venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
+# colcon's scripts read unset variables: source them without `set -u` (restored after).
+case $- in *u*) _dsdm_u=1; set +u ;; *) _dsdm_u= ;; esac
 COLCON_CURRENT_PREFIX="$_dsdm_top/install" . "$_dsdm_top/install/local_setup.sh"
+[ -n "$_dsdm_u" ] && set -u
 _dsdm_ld="$_dsdm_venv/lib"
 for _d in "$_dsdm_venv"/lib/python3.11/site-packages/ros_*.libs; do
   [ -d "$_d" ] && _dsdm_ld="$_dsdm_ld:$_d"
@@ -21,4 +24,4 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
 export PYTHONUNBUFFERED=1
 export MPLBACKEND=Agg
-unset _dsdm_top _dsdm_venv _dsdm_ld _d
+unset _dsdm_top _dsdm_venv _dsdm_ld _d _dsdm_u

@@ -51,6 +51,8 @@
       engage_timeout: 0.060          # [s] brake request -> engaged (sensed, or w1 held at 0)
       command_timeout: 0.2           # [s] no valid command for this long -> tau_d = 0, mode kept
       feedback_timeout: 0.010        # [s] no feedback for this long -> FAULT
+      feedback_wall_timeout: 0.5     # [s wall] feedback pacing: no feedback at all for this long
+                                     # -> FAULT (lockstep sim time stands still while it waits)
       auto_downshift_on_contact: true    # [bool] the contact detector requests HF by itself
       contact_velocity_drop: 0.5     # [rad/s] output velocity drop within the window => contact
       contact_window: 0.004          # [s] window of the output velocity drop test

@@ -23,6 +23,9 @@ setup(
     entry_points={
         'console_scripts': [
             'node = dsdm_sim_node.sim_node:main',
+            'spec_table = dsdm_sim_node.spec_table:main',
+            'commander = dsdm_sim_node.commander_node:main',
+            'experiment = dsdm_sim_node.experiment:main',
         ],
     },
 )

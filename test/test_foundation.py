@@ -90,9 +90,12 @@ def test_every_message_type_crosses_dds(procs, namespace):
         # NaN survives too (a documented value of several fields)
         c = dm.Command(torque=1.0, mode=dm.Command.MODE_HIGH_SPEED, expected_impulse=math.nan)
         got['Command'].clear()
+        # (earlier copies of the filled Command may still be in flight: wait for this one)
         wait_for(lambda: (pubs['Command'].publish(c), rclpy.spin_once(node, timeout_sec=0.05),
-                          got['Command'])[-1], 10, what='NaN command echo')
-        assert math.isnan(got['Command'][0].expected_impulse)
+                          any(m.torque == 1.0 for m in got['Command']))[-1], 10,
+                 what='NaN command echo')
+        back = next(m for m in got['Command'] if m.torque == 1.0)
+        assert math.isnan(back.expected_impulse) and back.mode == dm.Command.MODE_HIGH_SPEED
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

@@ -132,6 +132,30 @@ class DsdmModel:
         a_o = self.hf_accel(w_o, tau2, tau_o)
         return self.h12 * a_o + self.d12 * w_o - tau1 + (self.r2 / self.r1) * tau2
 
+    def output_held_accel(self, w1: float, tau1: float, tau2: float) -> float:
+        """dw1/dt while the output is held still (rigid contact, w_o = 0, brake open): the second
+        row of eq. f2 with w_o = dw_o/dt = 0,  (I1 + (R2/R1)^2 I2)*dw1/dt = -d22*w1 + tau1
+        - (R2/R1)*tau2. tau1 includes any torque acting at the M1 port (e.g. brake friction)."""
+        return (-self.d22 * w1 + tau1 - (self.r2 / self.r1) * tau2) / self.h22
+
+    def output_held_reaction(self, w1: float, tau1: float, tau2: float,
+                             tau_ext: float = 0.0) -> float:
+        """Torque [N*m] a rigid contact must apply on the output to keep w_o = 0 (brake open),
+        with tau_ext any other external torque on the output. From the first row of eq. f2 with
+        w_o = dw_o/dt = 0:  tau_c = h12*dw1/dt + d12*w1 - R2*tau2 - tau_ext."""
+        a1 = self.output_held_accel(w1, tau1, tau2)
+        return self.h12 * a1 + self.d12 * w1 - self.r2 * tau2 - tau_ext
+
+    def output_impulse_for(self, dw_o: float, locked: bool) -> float:
+        """Output impulse p_o [N*m*s] that changes w_o by dw_o: the inverse of eq. h2 (brake open,
+        p_o = dw_o/(H^-1)_11) or of eq. h1 (brake locked, p_o = (I_o + R2^2 I2)*dw_o)."""
+        return dw_o * self.i_hf if locked else dw_o / self.hi11
+
+    def with_output_load(self, inertia: float, damping: float = 0.0) -> 'DsdmModel':
+        """The same actuator rigidly carrying a load at its output (e.g. a pushed object):
+        I_o -> I_o + inertia, b_o -> b_o + damping; every equation above then holds as is."""
+        return DsdmModel(self.p.replace(io=self.p.io + inertia, bo=self.p.bo + damping))
+
     # ---- kinematics -----------------------------------------------------------------------
     def w2(self, w_o: float, w1: float) -> float:
         """eq. kinematic solved for w2."""

@@ -129,6 +129,10 @@ SPECS: tuple[ParamSpec, ...] = (
        low_open=True, runtime=True),
     _f('driver.feedback_timeout', 's', 'no feedback -> fault (zero torque, brake engaged)',
        0.0, 10.0, low_open=True, runtime=True),
+    _f('driver.feedback_wall_timeout', 's', 'feedback pacing: no feedback for this long in '
+       'wall-clock time -> fault (sim time stands still while a lockstep sim waits, so '
+       'feedback_timeout there only checks gaps between feedback stamps)', 0.0, 60.0,
+       low_open=True, runtime=True),
     _b('driver.auto_downshift_on_contact', 'contact detection requests HF by itself',
        runtime=True),
     _f('driver.contact_velocity_drop', 'rad/s', 'output velocity drop within contact_window '
@@ -210,6 +214,7 @@ class DriverParams:
     engage_timeout: float
     command_timeout: float
     feedback_timeout: float
+    feedback_wall_timeout: float
     auto_downshift_on_contact: bool
     contact_velocity_drop: float
     contact_window: float
@@ -326,6 +331,10 @@ def _cross_check(values: Mapping[str, Any]) -> None:
     if has('driver.feedback_timeout', 'driver.control_rate') and \
             values['driver.feedback_timeout'] < 2.0 / values['driver.control_rate']:
         raise ParameterError('driver.feedback_timeout: must cover at least two control periods')
+    if has('driver.feedback_wall_timeout', 'driver.feedback_timeout') and \
+            values['driver.feedback_wall_timeout'] < values['driver.feedback_timeout']:
+        raise ParameterError('driver.feedback_wall_timeout: must not be shorter than '
+                             'driver.feedback_timeout')
 
 
 def validate_set(values: Mapping[str, Any], sections: Iterable[str]) -> dict[str, Any]:

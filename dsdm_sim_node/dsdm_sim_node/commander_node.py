@@ -85,8 +85,14 @@ class Schedule:
 
 
 class CommanderNode(Node):
-    def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float):
+    def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float,
+                 wait_subscribers: int = 1):
         super().__init__('commander')
+        self.wait_subscribers = wait_subscribers
+        # Schedule times are relative to the start: sim time starts at 0; on wall time the
+        # schedule starts at the first publication.
+        self.sim_time = self.get_parameter('use_sim_time').value
+        self.base = 0.0 if self.sim_time else math.nan
         self.schedule = schedule
         self.lead = lead
         self.grid = resend_period
@@ -99,9 +105,13 @@ class CommanderNode(Node):
         self.timer = self.create_timer(0.005, self._tick)  # ROS time: follows /clock in sim
 
     def _tick(self):
-        now = self.get_clock().now().nanoseconds * 1e-9
-        if self.pub.get_subscription_count() == 0:
-            return  # nobody listens yet: publishing would be lost (volatile QoS)
+        if self.pub.get_subscription_count() < self.wait_subscribers:
+            return  # not everyone listens yet: publishing would be lost (volatile QoS)
+        now_abs = self.get_clock().now().nanoseconds * 1e-9
+        if self.base != self.base:
+            self.base = now_abs
+            self.get_logger().info(f'commanding from t = {now_abs:.3f} s')
+        now = now_abs - self.base
         horizon = now + self.lead
         if self.duration > 0.0:
             horizon = min(horizon, self.duration)
@@ -119,7 +129,7 @@ class CommanderNode(Node):
     def _publish(self, t: float):
         _, torque, mode, impulse = self.schedule.at(t)
         m = self.msg
-        m.header.stamp = Time(nanoseconds=int(round(t * 1e9))).to_msg()
+        m.header.stamp = Time(nanoseconds=int(round((t + self.base) * 1e9))).to_msg()
         m.torque = torque
         m.mode = mode
         m.expected_impulse = impulse
@@ -142,7 +152,9 @@ def _parser():
                    help='grid of re-sent commands [s], keeps the driver watchdog fed '
                         '(default 0.01)')
     p.add_argument('--duration', type=float, default=0.0,
-                   help='stop publishing after this ROS time [s] (0 = never)')
+                   help='stop after this time of the schedule [s] (0 = never)')
+    p.add_argument('--wait-subscribers', type=int, default=1, metavar='N',
+                   help='start once dsdm/command has N subscribers (default 1)')
     return p
 
 
@@ -165,7 +177,8 @@ def main(argv=None):
         print(f'commander: {e}', file=sys.stderr)
         return 2
     rclpy.init(args=argv)
-    node = CommanderNode(schedule, args.lead, args.resend_period, args.duration)
+    node = CommanderNode(schedule, args.lead, args.resend_period, args.duration,
+                         max(1, args.wait_subscribers))
     try:
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)

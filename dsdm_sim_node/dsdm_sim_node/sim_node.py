@@ -1,6 +1,333 @@
+"""`ros2 run dsdm_sim_node node`: the simulated DSDM actuator behind the hardware topics.
+
+Topics (relative, so `--ros-args -r __ns:=/arm/joint2` gives one actuator per namespace):
+  sub  dsdm/hw/effort    dsdm_msgs/ActuatorEffort    (HW_QOS) torques, brake request, enable
+  pub  dsdm/hw/feedback  dsdm_msgs/ActuatorFeedback  (HW_QOS) encoders, velocities, brake, 1/period
+  pub  dsdm/sim/truth    dsdm_msgs/SimTruth          ground truth, right after each feedback
+  pub  /clock            rosgraph_msgs/Clock         lockstep only (sim.publish_clock)
+
+Pacing (sim.pacing, DESIGN.md §5):
+  lockstep  publish /clock, feedback k and truth k; wait for the effort answering k (at most
+            sim.lockstep_timeout of wall time, then step without one: the effort watchdog runs on
+            sim time); integrate one period; k += 1. Deterministic, faster than real time.
+            Stamps are sim time from 0.
+  realtime  1 kHz on absolute deadlines (pacing.DeadlineLoop, in its own thread): take the newest
+            effort, integrate one period, publish. Stamps are the node clock at the sample.
+The effort subscription is polled (ros_io.PolledCallbackGroup, raw CDR), the messages on the 1 kHz
+path are packed with struct (cdr.py); the executor in the main thread only serves parameters.
+
+Parameters: every plant.* and sim.* key of the schema (dsdm_driver/params.py), with defaults from
+`params_file` (default: the installed config/dsdm_prototype.yaml); sim.scenario names a file of
+config/scenarios. Runtime changes are validated (sim.effort_timeout, sim.lockstep_timeout).
+"""
+from __future__ import annotations
+
+import argparse
+import signal
 import sys
+import threading
+import time
+import traceback
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from dsdm_driver import params as P
+from dsdm_driver import ros_params
+from dsdm_driver.qos import HW_QOS
+from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
+
+from . import cdr
+from .scenario import load_scenario
+from .sim_core import SimCore
+
+
+TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+SECTIONS = ('plant', 'sim')
+
+USAGE = """\
+usage: node [--max-steps N] [--duration S] [--help] [--ros-args ...]
+
+The simulated DSDM actuator (hybrid plant, brake, motors, encoders, environment) behind the
+hardware topics dsdm/hw/effort -> dsdm/hw/feedback, plus dsdm/sim/truth and /clock (lockstep).
+
+options:
+  --max-steps N   stop after N periods and exit 0 (default: run until SIGINT)
+  --duration S    stop after S seconds of sim time and exit 0
+  -h, --help      show this help and exit
+
+ROS parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):
+  params_file     parameter file with the plant.* and sim.* defaults (default: the installed
+                  config/dsdm_prototype.yaml)
+  sim.scenario    scenario name in config/scenarios (free_motion, fixed_ground, stiff_object,
+                  compliant_object, constant_speed_shift) or a path; "" = free motion
+  sim.pacing      lockstep | realtime;  plant.*, sim.*: see config/dsdm_prototype.yaml
+exit status: 0 done or interrupted, 2 bad parameters or scenario (one error line on stderr).
+"""
+
+
+def _parse(argv):
+    args = remove_ros_args(args=list(argv))[1:]
+    ap = argparse.ArgumentParser(prog='node', add_help=False)
+    ap.add_argument('-h', '--help', action='store_true')
+    ap.add_argument('--max-steps', type=int, default=0)
+    ap.add_argument('--duration', type=float, default=0.0)
+    ns, rest = ap.parse_known_args(args)
+    return ns, rest
+
+
+class _Fail(Exception):
+    pass
+
+
+
+class SimNode(Node):
+    """The sim node; `run_loop()` is the 1 kHz loop (call it in its own thread)."""
+
+    def __init__(self, max_steps: int = 0, duration: float = 0.0):
+        super().__init__('dsdm_sim')
+        try:
+            pf = self.declare_parameter('params_file', P.default_parameter_file()).value
+            defaults = P.load_parameter_file(pf, SECTIONS)
+            values = ros_params.declare_section_parameters(self, SECTIONS, defaults)
+            self.values = values
+            self.pp = P.plant_params(values)
+            self.sp = P.sim_params(values)
+            self.scenario = load_scenario(self.sp.scenario)
+        except P.ParameterError as e:
+            raise _Fail(str(e)) from None
+        except Exception as e:  # noqa: BLE001 - rclpy's own override errors
+            if type(e).__module__.startswith('rclpy'):
+                raise _Fail(str(e)) from None
+            raise
+        self.core = SimCore(self.pp, self.sp, self.scenario, log=self._log)
+        steps = max_steps
+        if duration > 0.0:
+            d = int(round(duration * self.sp.rate))
+            steps = min(steps, d) if steps else d
+        self.max_steps = steps
+        self.lockstep_timeout = self.sp.lockstep_timeout
+        self.add_on_set_parameters_callback(
+            ros_params.RuntimeValidator(values, SECTIONS, self._on_params))
+        self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback', HW_QOS)
+        self.pub_truth = self.create_publisher(SimTruth, 'dsdm/sim/truth', TRUTH_QOS)
+        self.publish_clock = self.sp.publish_clock and self.sp.pacing == 'lockstep'
+        self.pub_clock = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
+                          if self.publish_clock else None)
+        self.sub_effort = self.create_subscription(
+            ActuatorEffort, 'dsdm/hw/effort', lambda m: None, HW_QOS,
+            callback_group=PolledCallbackGroup(), raw=True)
+        self.guard = self.create_guard_condition(lambda: None)
+        self.waiter = Waiter(self.context, [self.sub_effort], self.guard)
+        self.stop = threading.Event()
+        self.error = None
+        self.done = threading.Event()
+        self.wall = 0.0
+        self.get_logger().info(
+            f'{self.sp.pacing} at {self.sp.rate:g} Hz x {self.sp.substeps} sub-steps, '
+            f'scenario {self.scenario.name}: {self.core.plant.env.describe()}'
+            + (f', {self.max_steps} steps' if self.max_steps else ''))
+
+    def _log(self, level, text):
+        lg = self.get_logger()
+        (lg.warning if level == 'warn' else lg.info)(text)
+
+    def _on_params(self, values):
+        self.values = values
+        self.core.effort_timeout = values['sim.effort_timeout']
+        self.lockstep_timeout = values['sim.lockstep_timeout']
+
+    def request_stop(self):
+        self.stop.set()
+        self.guard.trigger()
+
+    # ---- effort intake -------------------------------------------------------------------
+    def _take_efforts(self, want_seq):
+        """Drain the subscription; return the effort answering want_seq (or, with
+        want_seq None, the newest one), else None."""
+        core = self.core
+        found = None
+        sub = self.sub_effort
+        while True:
+            got = take(sub)
+            if got is None:
+                return found
+            e = cdr.unpack_effort(got[0])
+            if e is None:
+                core.bad_efforts += 1
+                continue
+            if want_seq is None:
+                if found is not None and e[0] < found[0]:
+                    core.late_efforts += 1
+                    continue
+                found = e
+            elif e[0] == want_seq:
+                found = e
+            elif e[0] < want_seq:
+                core.late_efforts += 1
+
+    def _wait_effort(self, seq, timeout_s):
+        deadline = time.monotonic() + timeout_s
+        while not self.stop.is_set():
+            e = self._take_efforts(seq)
+            if e is not None:
+                return e
+            rem = deadline - time.monotonic()
+            if rem <= 0.0:
+                return None
+            self.waiter.wait(int(rem * 1e9))
+        return None
+
+    # ---- loops -----------------------------------------------------------------------------
+    def run_loop(self):
+        try:
+            if self.sp.pacing == 'lockstep':
+                self._lockstep()
+            else:
+                self._realtime()
+        except Exception as e:  # noqa: BLE001 - reported by main(), exit status 1
+            if not self.stop.is_set():
+                self.error = e
+                traceback.print_exc()
+        finally:
+            self.done.set()
+
+    def _publish_sample(self):
+        core = self.core
+        if self.pub_clock is not None:
+            self.pub_clock.publish(core.clock())
+        self.pub_fb.publish(core.feedback())
+        self.pub_truth.publish(core.truth())
+
+    def _lockstep(self):
+        core = self.core
+        # a driver must be there before sample 0, or it would be lost
+        t_log = time.monotonic() + 2.0
+        while not self.stop.is_set() and self.pub_fb.get_subscription_count() == 0:
+            if time.monotonic() > t_log:
+                self.get_logger().info('lockstep: waiting for a subscriber of '
+                                       'dsdm/hw/feedback')
+                t_log = float('inf')
+            self.stop.wait(0.005)
+        answered = False
+        t0 = time.perf_counter()
+        steps = 0
+        self._publish_sample()
+        while not self.stop.is_set():
+            if self.max_steps and steps >= self.max_steps:
+                break
+            seq = core.seq
+            if not answered:
+                # until the first answer, re-send sample 0 (discovery may still be going on)
+                e = self._wait_effort(seq, min(0.1, self.lockstep_timeout))
+                if e is None:
+                    if not self.stop.is_set():
+                        self.pub_fb.publish(core.feedback())
+                    continue
+                answered = True
+                t0 = time.perf_counter()
+            else:
+                e = self._wait_effort(seq, self.lockstep_timeout)
+            if self.stop.is_set():
+                break
+            core.step(e)
+            steps += 1
+            self._publish_sample()
+        self.wall = time.perf_counter() - t0
+        self.steps = steps
+
+    def _realtime(self):
+        from dsdm_driver.pacing import DeadlineLoop
+        core = self.core
+        core.stamp_offset_ns = self.get_clock().now().nanoseconds
+        loop = DeadlineLoop(self.sp.rate)
+        t0 = time.perf_counter()
+        steps = 0
+        self._publish_sample()
+        loop.start()
+        while not self.stop.is_set():
+            if self.max_steps and steps >= self.max_steps:
+                break
+            skipped = loop.wait()
+            if self.max_steps:
+                skipped = min(skipped, self.max_steps - steps - 1)
+            e = self._take_efforts(None)
+            core.step(e)
+            for _ in range(skipped):       # periods the loop missed still pass in sim time
+                core.step(None)
+            steps += 1 + skipped
+            self._publish_sample()
+        self.wall = time.perf_counter() - t0
+        self.steps = steps
+        self.overruns = loop.overruns
+
 
 
 def main(argv=None):
-    print('usage: node [--ros-args ...]')
-    return 0
+    argv = sys.argv if argv is None else argv
+    try:
+        opts, rest = _parse(argv)
+    except SystemExit as e:      # argparse error: it printed the reason
+        return 2 if e.code else 0
+    if opts.help:
+        print(USAGE, end='')
+        return 0
+    if rest:
+        print(f'node: error: unknown argument {rest[0]!r} (see --help)', file=sys.stderr)
+        return 2
+    rclpy.init(args=argv)
+    node = None
+    rc = 0
+    try:
+        try:
+            node = SimNode(max_steps=opts.max_steps, duration=opts.duration)
+        except _Fail as e:
+            print(f'dsdm_sim_node: error: {e}', file=sys.stderr)
+            return 2
+        signal.signal(signal.SIGTERM, lambda *_: node.request_stop())
+        th = threading.Thread(target=node.run_loop, name='sim_loop', daemon=True)
+        th.start()
+        ex = SingleThreadedExecutor(context=node.context)
+        ex.add_node(node)
+        try:
+            while not node.done.is_set():
+                ex.spin_once(timeout_sec=0.05)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        node.request_stop()
+        th.join(5.0)
+        steps = getattr(node, 'steps', 0)
+        wall = node.wall
+        rate = steps / wall if wall > 0 else 0.0
+        c = node.core
+        say = (node.get_logger().info if node.context.ok() else
+               (lambda text: print(f'[dsdm_sim] {text}', file=sys.stderr)))
+        say(
+            f'done: {steps} steps in {wall:.3f} s wall ({rate:.0f} steps/s), sim time '
+            f'{c.plant.t:.3f} s, efforts {c.efforts}, late {c.late_efforts}, bad '
+            f'{c.bad_efforts}, saturated {c.plant.saturated_inputs}, watchdog trips '
+            f'{c.watchdog_trips}')
+        print(f'[sim] steps={steps} wall={wall:.6f} rate={rate:.1f}', flush=True)
+        if node.error is not None:
+            print(f'dsdm_sim_node: error: the sim loop failed: {node.error!r}', file=sys.stderr)
+            rc = 1
+        ex.remove_node(node)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == '__main__':
+    sys.exit(main())

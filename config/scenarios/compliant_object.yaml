@@ -1,0 +1,22 @@
+# The seed's third experiment (Fig. ballon_exp): contact with a compliant object (a balloon),
+# modelled as a unilateral spring-damper. In HS R1*tau_d = 0.46 N*m compresses it by ~0.05 rad;
+# after the down-shift R2*tau_d = 9.48 N*m squashes it towards ~0.95 rad.
+name: compliant_object
+description: "Contact with a compliant object (balloon) and down-shift"
+initial:
+  output_position: 0.0        # [rad] q_o
+  output_velocity: 0.0        # [rad/s] w_o
+  m1_velocity: 0.0            # [rad/s] w1
+  brake_engaged: false        # [bool]
+environment:
+  type: compliant_object
+  position: 0.3               # [rad] output angle of the surface at rest
+  stiffness: 10.0             # [N*m/rad] spring
+  damping: 0.05               # [N*m*s/rad] damper (the object only pushes, never pulls)
+command:                      # for the experiment runner; the sim ignores this section
+  torque: 0.02                # [N*m] tau_d
+  mode: high_speed
+  expected_impulse: .nan      # [N*m*s]
+  duration: 1.0               # [s] sim time
+  driver:
+    auto_downshift_on_contact: true

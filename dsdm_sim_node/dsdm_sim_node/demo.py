@@ -1,0 +1,141 @@
+"""`make demo`: the seed's experiments in simulation, each as real processes, with a report.
+
+    python -m dsdm_sim_node.demo [--realtime] [--out runs] [--only NAME ...]
+
+Runs, one bag per scenario under runs/<scenario>/ (see experiment.py for the processes):
+  1. stiff_object          constant tau_d in HS from rest, contact with a stiff heavy object,
+                           contact-triggered down-shift, then HF pushes it
+  2. fixed_ground          the same against a fixed obstacle
+  3. compliant_object      the same against a compliant object (the seed's balloon)
+  4. constant_speed_shift  a commanded down-shift at constant speed, preparation controller off
+                           and on (two bags: prep_off/, prep_on/)
+  5. spec_table            the seed's Table measured on the simulated plant
+and prints one table per scenario with the seed's or the authors' hardware figure alongside.
+Exit status 0 when every run worked (whatever its figures), 1 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+from .experiment import run_experiment
+
+CONTACT_SCENARIOS = (
+    ('stiff_object', 'seed: HF engaged < 30 ms after the impact (Fig. contact_exp)', 0.030),
+    ('fixed_ground', 'seed: HF engaged very quickly (Fig. dsdm_fixed_down)', 0.030),
+    ('compliant_object', "authors' hardware: ~50-65 ms at such contacts (Fig. ballon_exp)", None),
+)
+
+
+def _ms(x):
+    return f'{1e3 * x:7.1f}' if x is not None and math.isfinite(x) else '      -'
+
+
+def _num(x, fmt='{:7.2f}'):
+    return fmt.format(x) if x is not None and math.isfinite(x) else '      -'
+
+
+def _first_engaged(summary):
+    for e in summary.get('downshifts', []):
+        if e.get('outcome') == 'engaged':
+            return e
+    return None
+
+
+def _nan(x):
+    return math.nan if x is None else x
+
+
+def contact_table(name, res, seed_text, r2, torque):
+    lines = [f'== {name} ==  ({seed_text})']
+    if not res.ok:
+        return lines + [f'   FAILED: {res.error}']
+    e = _first_engaged(res.summary)
+    if e is None:
+        return lines + ['   no completed down-shift in the bag']
+    f = res.figures
+    expect = r2 * torque
+    lines += [
+        '   contact -> HF engaged [ms]  sync [ms]  brake engaged [ms]  |w1| at lock [rad/s]  '
+        'contact torque after [N*m] (R2*tau_d)',
+        f'   {_ms(_nan(e["contact_to_hf"])):>26}  {_ms(_nan(e["sync_duration"])):>9}  '
+        f'{_ms(_nan(e["engage_duration"])):>18}  {_num(_nan(e["m1_speed_at_engagement"])):>20}  '
+        f'{_num(_nan(f.get("contact_torque_after_shift"))):>14} ({expect:.2f})',
+    ]
+    disp = _nan(f.get('object_displacement'))
+    if math.isfinite(disp):
+        lines.append(f'   object pushed by {disp:.3f} rad after the shift')
+    lines.append(f'   bag: {res.bag}   plots: {os.path.join(res.out_dir, "report")}')
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='make demo', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--realtime', action='store_true', help='1 kHz wall clock, not lockstep')
+    ap.add_argument('--out', default='runs', help='output directory (default runs/)')
+    ap.add_argument('--only', nargs='*', default=None, help='run only these scenarios')
+    args = ap.parse_args(argv)
+    from dsdm_driver.params import load_defaults
+
+    from .scenario import load_scenario
+    from .spec_table import format_table, measure_spec_table
+
+    plant, _, _ = load_defaults()
+    want = (lambda n: args.only is None or n in args.only)
+    t0 = time.monotonic()
+    print(f'DSDM demo: the seed\'s experiments in simulation '
+          f'({"1 kHz wall clock" if args.realtime else "lockstep"}), output in {args.out}/')
+    tables, ok = [], True
+    for name, seed_text, _goal in CONTACT_SCENARIOS:
+        if not want(name):
+            continue
+        res = run_experiment(name, os.path.join(args.out, name), realtime=args.realtime)
+        ok &= res.ok
+        torque = load_scenario(name).command['torque']
+        print(f'     done in {res.wall_time:.1f} s' + ('' if res.ok else f': {res.error}'))
+        tables.append(contact_table(name, res, seed_text, plant.r2, torque))
+    if want('constant_speed_shift'):
+        rows = []
+        for tag, prep in (('prep_off', False), ('prep_on', True)):
+            res = run_experiment('constant_speed_shift',
+                                 os.path.join(args.out, 'constant_speed_shift', tag),
+                                 realtime=args.realtime,
+                                 driver_overrides={'driver.preparation_enabled': prep})
+            ok &= res.ok
+            print(f'     {tag} done in {res.wall_time:.1f} s' + ('' if res.ok else
+                                                                f': {res.error}'))
+            rows.append((tag, res))
+        lines = ["== constant_speed_shift ==  (authors' hardware: immediate with the preparation "
+                 'controller, 250-280 ms without)',
+                 '   preparation   request -> sync [ms]  request -> HF engaged [ms]  '
+                 '|w1| at lock [rad/s]']
+        shift = {}
+        for tag, res in rows:
+            e = _first_engaged(res.summary) if res.ok else None
+            if e is None:
+                lines.append(f'   {tag:12s}  FAILED: {res.error or "no completed down-shift"}')
+                continue
+            shift[tag] = _nan(e['engage_duration'])
+            lines.append(f'   {tag:12s}  {_ms(_nan(e["sync_duration"])):>19}  '
+                         f'{_ms(shift[tag]):>26}  {_num(_nan(e["m1_speed_at_engagement"])):>20}')
+        if len(shift) == 2 and shift['prep_on'] > 0:
+            lines.append(f'   shift with preparation is {shift["prep_off"] / shift["prep_on"]:.1f}x '
+                         'shorter')
+        tables.append(lines)
+    if want('spec_table'):
+        print('  spec_table: the seed\'s Table measured on the simulated plant')
+        tables.append(["== spec_table ==  (seed Table I vs simulation)"] +
+                      ['   ' + ln for ln in format_table(measure_spec_table()).splitlines()])
+    print()
+    for t in tables:
+        print('\n'.join(t))
+        print()
+    print(f'demo {"finished" if ok else "FAILED"} in {time.monotonic() - t0:.0f} s')
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""Sensors as a motor drive gives them (pure Python, no rclpy).
+
+Per sample (once per control period) for M1 and M2:
+  - the encoder angle: the true rotor angle quantised to `plant.m*_encoder_ticks` per turn
+    (floor, like a counter), plus optional uniform integer noise of +-`sim.encoder_noise_ticks`;
+  - the velocity the drive estimates from it: finite difference of the quantised angles over the
+    period, through a first-order low-pass filter of cutoff `sim.velocity_filter_cutoff` [Hz]
+    (0 = raw finite difference), plus optional white noise of std `sim.velocity_noise` [rad/s];
+  - optional latency: the sample published at period k is the one taken at period
+    k - `sim.latency_periods`.
+Noise comes from one `random.Random(sim.seed)`, drawn in a fixed order, so equal seeds give
+bit-identical samples. The brake flag is the true mechanical state (engaged = locked or slipping)
+when `sim.brake_sensed`, else False (the driver must then assume it).
+"""
+from __future__ import annotations
+
+import collections
+import math
+import random
+
+TWO_PI = 2.0 * math.pi
+
+
+class Sensors:
+    def __init__(self, plant_params, sim_params, rate: float | None = None):
+        p, s = plant_params, sim_params
+        self.rate = float(rate if rate is not None else s.rate)
+        self.period = 1.0 / self.rate
+        self.ticks1 = int(p.m1_encoder_ticks)
+        self.ticks2 = int(p.m2_encoder_ticks)
+        self.res1 = TWO_PI / self.ticks1
+        self.res2 = TWO_PI / self.ticks2
+        fc = float(s.velocity_filter_cutoff)
+        self.alpha = 1.0 if fc <= 0.0 else -math.expm1(-TWO_PI * fc * self.period)
+        self.vel_noise = float(s.velocity_noise)
+        self.enc_noise = int(s.encoder_noise_ticks)
+        self.latency = int(s.latency_periods)
+        self.brake_sensed = bool(s.brake_sensed)
+        self.rng = random.Random(int(s.seed))
+        self._prev = None
+        self._v1 = self._v2 = 0.0
+        self._queue = collections.deque(maxlen=self.latency + 1)
+
+    def _count(self, theta, ticks):
+        c = math.floor(theta / TWO_PI * ticks)
+        if self.enc_noise:
+            c += self.rng.randint(-self.enc_noise, self.enc_noise)
+        return c
+
+    def sample(self, theta1, theta2, w1=0.0, w2=0.0, brake_engaged=False):
+        """Take the sample of this period from the true angles [rad] (and, for the very first
+        sample only, the true velocities [rad/s], as if the drive had been running). Returns the
+        published (m1_position, m1_velocity, m2_position, m2_velocity, brake_engaged)."""
+        a1 = self._count(theta1, self.ticks1) * self.res1
+        a2 = self._count(theta2, self.ticks2) * self.res2
+        if self._prev is None:
+            self._v1, self._v2 = float(w1), float(w2)
+        else:
+            r1 = (a1 - self._prev[0]) * self.rate
+            r2 = (a2 - self._prev[1]) * self.rate
+            al = self.alpha
+            self._v1 += al * (r1 - self._v1)
+            self._v2 += al * (r2 - self._v2)
+        self._prev = (a1, a2)
+        v1, v2 = self._v1, self._v2
+        if self.vel_noise:
+            v1 += self.rng.gauss(0.0, self.vel_noise)
+            v2 += self.rng.gauss(0.0, self.vel_noise)
+        sample = (a1, v1, a2, v2, bool(brake_engaged) and self.brake_sensed)
+        q = self._queue
+        if not q:
+            for _ in range(self.latency):
+                q.append(sample)
+        q.append(sample)
+        return q[0]
+
+    def sample_plant(self, plant):
+        return self.sample(plant.theta1, plant.theta2, plant.w1, plant.w2, plant.brake_engaged)

@@ -1,0 +1,113 @@
+"""The simulated drive without ROS: plant + sensors + the drive's own defences (pure Python).
+
+`SimCore` is what `sim_node` runs once per period, and what tests and benchmarks run in-process:
+  - `feedback()` / `truth()`: the ActuatorFeedback and SimTruth of the current sample `seq`, as
+    CDR bytes (`cdr.py`), taken once per sample;
+  - `step(effort)`: apply an effort (sequence, m1_torque, m2_torque, brake_engage, enable) or None
+    (no answer this period) and integrate one period. Like a real drive it has an effort watchdog:
+    no effort for `effort_timeout` [s of sim time] -> zero torque, brake engaged (power-off), drive
+    disabled, until the next effort; non-finite torques are applied as zero and counted
+    (`bad_efforts`); the plant saturates torques to the motor envelope and counts it.
+"""
+from __future__ import annotations
+
+import math
+
+from . import cdr
+from .plant import Plant
+from .scenario import Scenario
+from .sensors import Sensors
+
+_isfinite = math.isfinite
+
+
+class SimCore:
+    def __init__(self, plant_params, sim_params, scenario: Scenario | None = None, log=None):
+        self.pp = plant_params
+        self.sp = sim_params
+        self.scenario = scenario or Scenario()
+        self.plant = Plant(plant_params, sim_params.rate, sim_params.substeps,
+                           self.scenario.build_environment(), **self.scenario.plant_kwargs())
+        self.sensors = Sensors(plant_params, sim_params)
+        self.period = self.plant.period
+        self.effort_timeout = float(sim_params.effort_timeout)
+        self.log = log or (lambda level, text: None)
+        self.seq = 0
+        self.stamp_offset_ns = 0       # realtime: sample stamps on the node's clock
+        # the effort in force; before the first one: no torque, brake as the scenario starts
+        self._effort = (0.0, 0.0, self.plant.brake_request, True)
+        self._effort_t = 0.0
+        self.efforts = 0
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.bad_efforts = 0
+        self.late_efforts = 0
+        self._sample = None
+        self._sample_seq = -1
+
+    # ---- samples -----------------------------------------------------------------------------
+    def _stamp(self):
+        ns = self.stamp_offset_ns + int(round(self.plant.t * 1e9))
+        return ns // 1_000_000_000, ns % 1_000_000_000
+
+    def sample(self):
+        """(m1_pos, m1_vel, m2_pos, m2_vel, brake_engaged) of the current sample, taken once."""
+        if self._sample_seq != self.seq:
+            self._sample = self.sensors.sample_plant(self.plant)
+            self._sample_seq = self.seq
+        return self._sample
+
+    @property
+    def drive_enabled(self) -> bool:
+        return self._effort[3] and not self.watchdog_tripped
+
+    def feedback(self) -> bytes:
+        a1, v1, a2, v2, brake = self.sample()
+        sec, nsec = self._stamp()
+        return cdr.pack_feedback(sec, nsec, self.seq, a1, v1, a2, v2, brake,
+                                 self.sensors.brake_sensed, self.drive_enabled)
+
+    def clock(self) -> bytes:
+        sec, nsec = self._stamp()
+        return cdr.pack_clock(sec, nsec)
+
+    def truth_values(self):
+        p = self.plant
+        obj_q, obj_v = p.env.object_state()
+        return (self.seq, p.q_o, p.w_o, p.w1, p.w2, p.tau1_applied, p.tau2_applied,
+                p.brake_request, p.brake_engaged, p.brake_slipping, p.env.contact,
+                p.contact_torque, obj_q, obj_v, p.last_contact_time, p.last_brake_lock_time,
+                p.last_brake_release_time, self.watchdog_tripped, self.watchdog_trips,
+                self.bad_efforts, p.saturated_inputs, self.late_efforts, p.kinetic_energy())
+
+    def truth(self) -> bytes:
+        sec, nsec = self._stamp()
+        return cdr.pack_truth(sec, nsec, *self.truth_values())
+
+    # ---- one period --------------------------------------------------------------------------
+    def step(self, effort=None) -> None:
+        p = self.plant
+        t = p.t
+        if effort is not None:
+            _, t1, t2, brake, enable = effort
+            if not (_isfinite(t1) and _isfinite(t2)):
+                self.bad_efforts += 1
+                t1 = t1 if _isfinite(t1) else 0.0
+                t2 = t2 if _isfinite(t2) else 0.0
+            self._effort = (t1, t2, bool(brake), bool(enable))
+            self._effort_t = t
+            self.efforts += 1
+            if self.watchdog_tripped:
+                self.watchdog_tripped = False
+                self.log('info', f'effort stream back at t={t:.3f} s: drive enabled again')
+        elif not self.watchdog_tripped and t - self._effort_t >= self.effort_timeout - 1e-12:
+            self.watchdog_tripped = True
+            self.watchdog_trips += 1
+            self.log('warn', f'effort watchdog: no effort for {self.effort_timeout * 1e3:.1f} ms '
+                             f'at t={t:.3f} s: zero torque, brake engaged')
+        if self.watchdog_tripped:
+            p.step(0.0, 0.0, True, False)
+        else:
+            t1, t2, brake, enable = self._effort
+            p.step(t1, t2, brake, enable)
+        self.seq += 1

@@ -1,0 +1,275 @@
+"""The sim node (issue 3) as a real process over DDS: lockstep with a minimal responder is
+bit-identical run to run, the effort watchdog, NaN efforts, realtime pacing, --help, and clean
+errors for bad parameters. Plus the struct-packed CDR against rclpy's serializer."""
+import math
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from conftest import REPO, executable, wait_for
+
+RESPONDER = os.path.join(REPO, 'test', 'tools', 'responder.py')
+
+
+# ---- CDR (no processes) ----------------------------------------------------------------------
+def test_struct_cdr_matches_rclpy_serialization():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
+    from rosgraph_msgs.msg import Clock
+    from dsdm_sim_node import cdr
+    fb = cdr.pack_feedback(3, 4, 5, 0.5, -1.5, 2.5, -3.5, True, False, True, math.nan, 1.25)
+    m = deserialize_message(fb, ActuatorFeedback)
+    assert (m.header.stamp.sec, m.header.stamp.nanosec, m.sequence) == (3, 4, 5)
+    assert (m.m1_position, m.m1_velocity, m.m2_position, m.m2_velocity) == (0.5, -1.5, 2.5, -3.5)
+    assert (m.brake_engaged, m.brake_sensed, m.drive_enabled) == (True, False, True)
+    assert math.isnan(m.m1_current) and m.m2_current == 1.25
+    assert len(fb) == len(serialize_message(m))
+    assert cdr.unpack_feedback(serialize_message(m))[2:7] == (5, 0.5, -1.5, 2.5, -3.5)
+    vals = [7, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, True, False, True, False, -2.0, 0.3, 0.0,
+            0.01, 0.02, math.nan, True, 1, 2, 3, 4, 9.5]
+    t = deserialize_message(cdr.pack_truth(1, 2, *vals), SimTruth)
+    fields = list(SimTruth.get_fields_and_field_types())[1:]
+    for name, v in zip(fields, vals):
+        got = getattr(t, name)
+        assert (math.isnan(got) and math.isnan(v)) if isinstance(v, float) and math.isnan(v) \
+            else got == v, name
+    e = ActuatorEffort(sequence=11, m1_torque=0.25, m2_torque=-0.5, brake_engage=True,
+                       enable=False)
+    e.header.frame_id = 'some frame'
+    assert cdr.unpack_effort(serialize_message(e)) == (11, 0.25, -0.5, True, False)
+    assert deserialize_message(cdr.pack_effort(1, 2, 11, 0.25, -0.5, True, False),
+                               ActuatorEffort).m2_torque == -0.5
+    assert deserialize_message(cdr.pack_clock(9, 10), Clock).clock.nanosec == 10
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+def _sim_args(ns, *args, params=()):
+    ros = ['--ros-args', '-r', f'__ns:={ns}']
+    for kv in params:
+        ros += ['-p', kv]
+    return [executable('dsdm_sim_node', 'node'), *args, *ros]
+
+
+def _responder(procs, ns, *args):
+    return procs.start([sys.executable, RESPONDER, '--ns', ns, *args], name='responder')
+
+
+_RECORDERS = []
+
+
+class TruthRecorder:
+    """Takes every dsdm/sim/truth message (raw CDR) in a thread of the test process."""
+
+    def __init__(self, node, ns):
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+        from dsdm_msgs.msg import SimTruth
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.sub = node.create_subscription(SimTruth, f'{ns}/dsdm/sim/truth', lambda m: None,
+                                            qos, callback_group=PolledCallbackGroup(), raw=True)
+        self.guard = node.create_guard_condition(lambda: None)
+        self._waiter = Waiter(node.context, [self.sub], self.guard)
+        self._take = take
+        self.data = []
+        self._run = True
+        self._th = threading.Thread(target=self._loop, daemon=True)
+        self._th.start()
+        _RECORDERS.append(self)
+
+    def _loop(self):
+        while self._run:
+            got = self._take(self.sub)
+            if got is None:
+                self._waiter.wait(50_000_000)
+                continue
+            self.data.append(bytes(got[0]))
+
+    def stop(self, settle=0.3):
+        time.sleep(settle)
+        self.halt()
+        return self.data
+
+    def halt(self):
+        if not self._run:
+            return
+        self._run = False
+        self.guard.trigger()
+        self._th.join(5)
+
+    def messages(self):
+        from rclpy.serialization import deserialize_message
+        from dsdm_msgs.msg import SimTruth
+        return [deserialize_message(b, SimTruth) for b in self.data]
+
+
+@pytest.fixture
+def ros_node():
+    import rclpy
+    rclpy.init()
+    node = rclpy.create_node('sim_test_probe')
+    try:
+        yield node
+    finally:
+        while _RECORDERS:                 # never destroy the node under a running recorder
+            _RECORDERS.pop().halt()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _run_lockstep(procs, node, ns, steps, sim_params=(), responder_args=(), timeout=180):
+    sim = procs.start(_sim_args(ns, '--max-steps', str(steps), params=sim_params), name='sim')
+    rec = TruthRecorder(node, ns)
+    wait_for(lambda: rec.sub.get_publisher_count() > 0 or sim.poll() is not None, 60,
+             what='sim truth publisher')
+    assert sim.poll() is None, procs.log(sim)
+    time.sleep(0.5)                     # let the sim's writer match the recorder too
+    resp = _responder(procs, ns, *responder_args)
+    try:
+        rc = sim.wait(timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f'sim did not finish {steps} steps:\n{procs.log(sim)}')
+    rec.stop()
+    procs.stop(resp)
+    assert rc == 0, procs.log(sim)
+    return rec, procs.log(sim)
+
+
+def _stamp(m):
+    return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+
+
+# ---- integration --------------------------------------------------------------------------------
+@pytest.mark.integration
+def test_lockstep_is_bit_identical_on_two_runs(procs, ros_node, namespace):
+    params = ['sim.scenario:=fixed_ground', 'sim.seed:=42', 'sim.velocity_noise:=0.02',
+              'sim.encoder_noise_ticks:=1']
+    resp = ['--tau1', '0.02', '--tau2', '0.004', '--kd2', '2e-5', '--brake-at', '400']
+    runs = []
+    for k in range(2):
+        rec, log = _run_lockstep(procs, ros_node, f'{namespace}_{k}', 5000, params, resp)
+        runs.append(rec.data)
+        msgs = rec.messages()
+        assert [m.sequence for m in msgs] == list(range(5001)), log
+        assert _stamp(msgs[-1]) == pytest.approx(5.0, abs=1e-9)
+        assert 'steps=5000' in log
+    assert runs[0] == runs[1]
+    # and the run did something: contact with the ground, brake locked, noise seeded
+    last = msgs[-1]
+    assert last.contact and last.brake_engaged and not math.isnan(last.last_contact_time)
+    assert last.late_efforts == 0 and last.watchdog_trips == 0
+
+
+@pytest.mark.integration
+def test_effort_watchdog_zero_torque_and_brake(procs, ros_node, namespace):
+    from dsdm_driver.params import load_defaults
+    pp, _, sp = load_defaults()
+    rec, log = _run_lockstep(procs, ros_node, namespace, 300,
+                             ['sim.lockstep_timeout:=0.005'],
+                             ['--tau1', '0.01', '--answer-count', '100'])
+    msgs = rec.messages()
+    assert [m.sequence for m in msgs] == list(range(301))
+    # the last answer was to sample 99: applied over [0.099, 0.100] s of sim time
+    t_last = 0.099
+    tripped = [m for m in msgs if m.watchdog_tripped]
+    assert tripped, log
+    first = tripped[0]
+    assert _stamp(first) <= t_last + sp.effort_timeout + 0.002 + 1e-9
+    assert first.m1_torque_applied == 0.0 and first.m2_torque_applied == 0.0
+    assert first.brake_requested
+    engaged = [m for m in msgs if m.brake_engaged]
+    assert engaged and _stamp(engaged[0]) <= _stamp(first) + pp.brake_engage_delay + 1e-3
+    assert all(m.m1_torque_applied == 0.0 for m in msgs if _stamp(m) > _stamp(first))
+    before = [m for m in msgs if 0.0 < _stamp(m) <= t_last]
+    assert sum(m.m1_torque_applied > 0.0 for m in before) >= len(before) - 2
+    assert msgs[-1].watchdog_trips == 1
+    assert log.count('effort watchdog') == 1, log
+
+
+@pytest.mark.integration
+def test_nan_efforts_are_zero_torque_and_counted(procs, ros_node, namespace):
+    rec, log = _run_lockstep(procs, ros_node, namespace, 200, [],
+                             ['--tau1', '0.01', '--nan-every', '10'])
+    msgs = rec.messages()
+    assert msgs[-1].bad_efforts == 20
+    by_seq = {m.sequence: m for m in msgs}
+    # the 10th answer (to sample 9) carried the NaN: the period 9 -> 10 had no M1 torque
+    assert by_seq[10].m1_torque_applied == 0.0 and by_seq[11].m1_torque_applied > 0.0
+    assert 'bad 20' in log
+
+
+@pytest.mark.integration
+def test_realtime_pacing_runs_and_trips_the_watchdog_without_a_driver(procs, namespace):
+    p = procs.start(_sim_args(namespace, '--max-steps', '300',
+                              params=['sim.pacing:=realtime']), name='sim_rt')
+    rc = p.wait(60)
+    log = procs.log(p)
+    assert rc == 0, log
+    assert 'steps=300' in log and log.count('effort watchdog') == 1
+    rate = float(log.split('[sim] steps=300 wall=')[1].split()[0])
+    assert 0.25 < rate < 1.0          # ~0.3 s of wall time for 300 periods at 1 kHz
+
+
+def test_help():
+    r = subprocess.run([executable('dsdm_sim_node', 'node'), '--help'], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0 and '--max-steps' in r.stdout and 'sim.scenario' in r.stdout
+
+
+@pytest.mark.parametrize('params,needle', [
+    (['params_file:=/nonexistent/dsdm.yaml'], 'parameter file not found'),
+    (['sim.scenario:=no_such_scenario'], 'sim.scenario'),
+    (['sim.substeps:=3'], 'sim.substeps'),
+    (['plant.r2:=10.0'], 'plant.r2'),
+])
+def test_bad_parameters_exit_2_with_one_line(params, needle, namespace):
+    r = subprocess.run(_sim_args(namespace, params=params), capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], r.stderr
+    assert 'Traceback' not in r.stdout + r.stderr
+
+
+def test_bad_parameter_file_content_exit_2(tmp_path, namespace):
+    with open(os.path.join(REPO, 'config', 'dsdm_prototype.yaml')) as f:
+        text = f.read()
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(text.replace('r1: 23.0', 'r1: -23.0'))
+    r = subprocess.run(_sim_args(namespace, params=[f'params_file:={bad}']),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and 'plant.r1' in r.stderr and 'Traceback' not in r.stderr
+    r = subprocess.run(_sim_args(namespace, '--bogus'), capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and 'Traceback' not in r.stderr
+
+
+@pytest.mark.integration
+def test_runtime_parameter_changes_are_validated(procs, ros_node, namespace):
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    sim = procs.start(_sim_args(namespace), name='sim_params')   # lockstep, waits for a driver
+    client = AsyncParameterClient(ros_node, f'{namespace}/dsdm_sim')
+    assert client.wait_for_services(timeout_sec=30.0), procs.log(sim)
+
+    def set_(name, value):
+        fut = client.set_parameters([Parameter(name, value=value)])
+        rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=10.0)
+        return fut.result().results[0]
+    ok = set_('sim.effort_timeout', 0.05)
+    assert ok.successful, ok.reason
+    bad = set_('sim.effort_timeout', -1.0)
+    assert not bad.successful and 'sim.effort_timeout' in bad.reason
+    ro = set_('plant.r1', 20.0)
+    assert not ro.successful and 'read-only' in ro.reason
+    fut = client.get_parameters(['sim.effort_timeout', 'plant.r1'])
+    rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=10.0)
+    values = [v.double_value for v in fut.result().values]
+    assert values == [0.05, 23.0]
+    assert procs.stop(sim) == 0

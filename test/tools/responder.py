@@ -1,0 +1,83 @@
+"""Test helper process: a minimal stand-in for the driver in lockstep.
+
+It answers every dsdm/hw/feedback sample with one dsdm/hw/effort of the same sequence:
+m1_torque = --tau1, m2_torque = --tau2 - --kd2 * m2_velocity (a little feedback, so the run
+depends on what the sim reports), brake_engage after --brake-at samples, enable true; with
+--nan-every K every K-th answer carries a NaN torque; with --answer-count N it falls silent after
+N answers (and keeps running, like a driver that hung). No executor: it takes the raw messages
+through a wait set and packs the answer with struct, as the sim does.
+
+Usage: responder.py [--ns NS] [--tau1 T] [--tau2 T] [--kd2 K] [--brake-at N] [--nan-every K]
+                    [--answer-count N]     (runs until SIGINT/SIGTERM)
+"""
+import argparse
+import math
+import signal
+import sys
+
+import rclpy
+from rclpy.node import Node
+
+from dsdm_driver.qos import HW_QOS
+from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback
+from dsdm_sim_node import cdr
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument('--ns', default='')
+    ap.add_argument('--tau1', type=float, default=0.01)
+    ap.add_argument('--tau2', type=float, default=0.0)
+    ap.add_argument('--kd2', type=float, default=0.0)
+    ap.add_argument('--brake-at', type=int, default=-1)
+    ap.add_argument('--nan-every', type=int, default=0)
+    ap.add_argument('--answer-count', type=int, default=-1)
+    a = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv)[1:])
+    rclpy.init()
+    node = Node('responder', namespace=a.ns or None)
+    sub = node.create_subscription(ActuatorFeedback, 'dsdm/hw/feedback', lambda m: None, HW_QOS,
+                                   callback_group=PolledCallbackGroup(), raw=True)
+    pub = node.create_publisher(ActuatorEffort, 'dsdm/hw/effort', HW_QOS)
+    guard = node.create_guard_condition(lambda: None)
+    waiter = Waiter(node.context, [sub], guard)
+    running = [True]
+
+    def stop(*_):
+        running[0] = False
+        guard.trigger()
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    node.get_logger().info('responder ready')
+    answered = 0
+    last_seq = -1
+    try:
+        while running[0]:
+            got = take(sub)
+            if got is None:
+                waiter.wait(200_000_000)
+                continue
+            fb = cdr.unpack_feedback(got[0])
+            if fb is None:
+                continue
+            sec, nsec, seq = fb[0], fb[1], fb[2]
+            if seq == last_seq:          # a re-sent sample 0 that was already answered
+                continue
+            last_seq = seq
+            if 0 <= a.answer_count <= answered:
+                continue
+            m2_vel = fb[6]
+            t1 = a.tau1
+            t2 = a.tau2 - a.kd2 * m2_vel
+            if a.nan_every and (answered + 1) % a.nan_every == 0:
+                t1 = math.nan
+            brake = 0 <= a.brake_at <= seq
+            pub.publish(cdr.pack_effort(sec, nsec, seq, t1, t2, brake, True))
+            answered += 1
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
