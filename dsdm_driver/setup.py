@@ -23,6 +23,10 @@ setup(
     entry_points={
         'console_scripts': [
             'node = dsdm_driver.driver_node:main',
+            'record = dsdm_driver.bag.record:main',
+            'replay = dsdm_driver.bag.replay:main',
+            'info = dsdm_driver.bag.info:main',
+            'report = dsdm_driver.bag.report:main',
         ],
     },
 )

@@ -111,8 +111,8 @@ ENVELOPE_SPEED_MARGIN = 3.0       # [rad/s]
 # Commands stamped further ahead than this are rejected (a clock mismatch would otherwise queue
 # them for ever); the schedule commander publishes at most 10 s ahead.
 COMMAND_MAX_LEAD = 10.0           # [s]
-# Capacity of the queue of commands stamped in the future (COMMAND_QOS keeps 50).
-COMMAND_QUEUE_SIZE = 64
+# Capacity of the queue of commands stamped in the future (COMMAND_QOS keeps 200).
+COMMAND_QUEUE_SIZE = 256
 
 
 def motor_torque_bounds(limit: float, stall: float, no_load: float, w: float,

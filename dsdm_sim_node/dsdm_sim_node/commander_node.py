@@ -146,8 +146,8 @@ def _parser():
     src.add_argument('--schedule', help='YAML file: list of {t, torque, mode, expected_impulse}')
     src.add_argument('--constant', nargs=2, metavar=('TORQUE', 'MODE'),
                      help='one constant command: tau_d [N*m] and mode (1 = HS, 2 = HF)')
-    p.add_argument('--lead', type=float, default=0.1,
-                   help='publish commands this far ahead of the clock [s] (default 0.1)')
+    p.add_argument('--lead', type=float, default=0.3,
+                   help='publish commands this far ahead of the clock [s] (default 0.3)')
     p.add_argument('--resend-period', type=float, default=0.01,
                    help='grid of re-sent commands [s], keeps the driver watchdog fed '
                         '(default 0.01)')

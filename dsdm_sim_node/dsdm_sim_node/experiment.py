@@ -185,7 +185,6 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
     ros_ns = ['--ros-args', '-r', f'__ns:={ns}']
 
     def param(k, v):
-        k = k if '.' in k else f'driver.{k}'
         if isinstance(v, bool):
             v = 'true' if v else 'false'
         return ['-p', f'{k}:={v}']
@@ -196,7 +195,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         drv_args = [_exe('dsdm_driver', 'node'), *ros_ns,
                     *param('driver.pacing', 'realtime' if realtime else 'feedback')]
         for k, v in overrides.items():
-            drv_args += param(k, v)
+            drv_args += param(k if k.startswith('driver.') else f'driver.{k}', v)
         if not realtime:
             drv_args += param('use_sim_time', True)
         driver = group.start('driver', drv_args)

@@ -56,7 +56,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 SECTIONS = ('plant', 'sim')
 
 USAGE = """\
-usage: node [--max-steps N] [--duration S] [--help] [--ros-args ...]
+usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--help] [--ros-args ...]
 
 The simulated DSDM actuator (hybrid plant, brake, motors, encoders, environment) behind the
 hardware topics dsdm/hw/effort -> dsdm/hw/feedback, plus dsdm/sim/truth and /clock (lockstep).
@@ -64,6 +64,10 @@ hardware topics dsdm/hw/effort -> dsdm/hw/feedback, plus dsdm/sim/truth and /clo
 options:
   --max-steps N   stop after N periods and exit 0 (default: run until SIGINT)
   --duration S    stop after S seconds of sim time and exit 0
+  --wait-for TOPIC=N
+                  before the first sample, wait until TOPIC (relative names resolve in the
+                  node's namespace) has N subscribers, e.g. dsdm/hw/feedback=2 for a driver and
+                  a recorder (repeatable; 60 s at most, then exit 2)
   -h, --help      show this help and exit
 
 ROS parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):
@@ -82,6 +86,7 @@ def _parse(argv):
     ap.add_argument('-h', '--help', action='store_true')
     ap.add_argument('--max-steps', type=int, default=0)
     ap.add_argument('--duration', type=float, default=0.0)
+    ap.add_argument('--wait-for', action='append', default=[])
     ns, rest = ap.parse_known_args(args)
     return ns, rest
 
@@ -94,8 +99,10 @@ class _Fail(Exception):
 class SimNode(Node):
     """The sim node; `run_loop()` is the 1 kHz loop (call it in its own thread)."""
 
-    def __init__(self, max_steps: int = 0, duration: float = 0.0):
+    def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=()):
         super().__init__('dsdm_sim')
+        self.wait_wants = list(wait_for)
+        self.error_text = ''
         try:
             pf = self.declare_parameter('params_file', P.default_parameter_file()).value
             defaults = P.load_parameter_file(pf, SECTIONS)
@@ -139,8 +146,25 @@ class SimNode(Node):
             + (f', {self.max_steps} steps' if self.max_steps else ''))
 
     def _log(self, level, text):
-        lg = self.get_logger()
-        (lg.warning if level == 'warn' else lg.info)(text)
+        # one call site per severity: rclpy refuses a call site whose severity changes
+        if level == 'warn':
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+
+    def wait_for_subscribers(self, wants, timeout=60.0):
+        """Block until every (topic, n) has n subscribers; False on timeout or stop."""
+        deadline = time.monotonic() + timeout
+        while not self.stop.is_set():
+            missing = [(t, n) for t, n in wants if self.count_subscribers(t) < n]
+            if not missing:
+                return True
+            if time.monotonic() > deadline:
+                self.error_text = 'timed out waiting for subscribers: ' + ', '.join(
+                    f'{t} has {self.count_subscribers(t)} of {n}' for t, n in missing)
+                return False
+            self.stop.wait(0.01)
+        return False
 
     def _on_params(self, values):
         self.values = values
@@ -191,6 +215,8 @@ class SimNode(Node):
     # ---- loops -----------------------------------------------------------------------------
     def run_loop(self):
         try:
+            if self.wait_wants and not self.wait_for_subscribers(self.wait_wants):
+                return
             if self.sp.pacing == 'lockstep':
                 self._lockstep()
             else:
@@ -263,7 +289,8 @@ class SimNode(Node):
                 skipped = min(skipped, self.max_steps - steps - 1)
             e = self._take_efforts(None)
             core.step(e)
-            for _ in range(skipped):       # periods the loop missed still pass in sim time
+            for _ in range(skipped):       # periods the loop missed still pass in sim time;
+                core.sample()              # the drive samples its encoders every period
                 core.step(None)
             steps += 1 + skipped
             self._publish_sample()
@@ -285,12 +312,19 @@ def main(argv=None):
     if rest:
         print(f'node: error: unknown argument {rest[0]!r} (see --help)', file=sys.stderr)
         return 2
+    wants = []
+    for w in opts.wait_for:
+        topic, _, n = w.rpartition('=')
+        if not topic or not n.isdigit():
+            print(f'node: error: --wait-for {w!r}: expected TOPIC=N', file=sys.stderr)
+            return 2
+        wants.append((topic, int(n)))
     rclpy.init(args=argv)
     node = None
     rc = 0
     try:
         try:
-            node = SimNode(max_steps=opts.max_steps, duration=opts.duration)
+            node = SimNode(max_steps=opts.max_steps, duration=opts.duration, wait_for=wants)
         except _Fail as e:
             print(f'dsdm_sim_node: error: {e}', file=sys.stderr)
             return 2
@@ -318,6 +352,9 @@ def main(argv=None):
             f'{c.bad_efforts}, saturated {c.plant.saturated_inputs}, watchdog trips '
             f'{c.watchdog_trips}')
         print(f'[sim] steps={steps} wall={wall:.6f} rate={rate:.1f}', flush=True)
+        if node.error_text:
+            print(f'dsdm_sim_node: error: {node.error_text}', file=sys.stderr)
+            rc = 2
         if node.error is not None:
             print(f'dsdm_sim_node: error: the sim loop failed: {node.error!r}', file=sys.stderr)
             rc = 1

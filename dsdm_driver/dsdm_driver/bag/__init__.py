@@ -1,0 +1,8 @@
+"""rosbag2-compatible MCAP bags without rosbag2: the format once, and the record / replay / info /
+report programs.
+
+Pure modules (no rclpy import): `schema` (ros2msg schema text, type hashes, type import),
+`metadata` (metadata.yaml v4..v9, QoS encoding), `writer` (BagWriter), `reader` (open_bag, Bag),
+`analysis` (report figures from a bag). ROS programs: `record`, `replay`, `info`, `report`;
+`bench` measures the recorder. DESIGN.md §7 lists the rosbag2 (Jazzy) facts followed here.
+"""

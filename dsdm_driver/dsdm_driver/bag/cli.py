@@ -1,0 +1,106 @@
+"""Command-line plumbing shared by record / replay / info / report (no rclpy import).
+
+Exit codes: 0 success; 1 the bag could not be read (or only partly: truncated / corrupt /
+not finalised, after doing what was possible) or a runtime failure; 2 bad command line.
+Errors and warnings are single lines on stderr, prefixed with the program name; no tracebacks.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+
+
+def split_args(argv) -> tuple[list[str], list[str]]:
+    """(program arguments, arguments for rclpy.init) from argv (program name first).
+
+    Only `--ros-args ... [--]` sections go to rclpy. We do not use rclpy's remove_ros_args: it
+    also takes the legacy `FROM:=TO` remap syntax, which is what `replay --remap FROM:=TO` and
+    rosbag2's own --remap look like."""
+    argv = list(sys.argv if argv is None else argv)
+    prog, rest = argv[:1], argv[1:]
+    user, ros = [], []
+    i = 0
+    while i < len(rest):
+        if rest[i] == '--ros-args':
+            j = i + 1
+            while j < len(rest) and rest[j] != '--':
+                j += 1
+            ros += rest[i:j]
+            i = j + 1
+        else:
+            user.append(rest[i])
+            i += 1
+    return user, prog + ros
+
+
+def user_args(argv) -> list[str]:
+    """argv without the program name and without --ros-args sections."""
+    return split_args(argv)[0]
+
+
+def ros_args(argv) -> list[str]:
+    """What to give rclpy.init(args=...): the program name and the --ros-args sections."""
+    return split_args(argv)[1]
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse that prints one-line usage errors (exit 2) and never a traceback."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        sys.stderr.write(f'{self.prog}: error: {message}\n')
+        raise SystemExit(EXIT_USAGE)
+
+
+def warn(prog: str, msg: str) -> None:
+    sys.stderr.write(f'[{prog}] warning: {msg}\n')
+    sys.stderr.flush()
+
+
+def error(prog: str, msg: str) -> None:
+    sys.stderr.write(f'[{prog}] error: {msg}\n')
+    sys.stderr.flush()
+
+
+def say(prog: str, msg: str) -> None:
+    sys.stdout.write(f'[{prog}] {msg}\n')
+    sys.stdout.flush()
+
+
+def format_size(n: int) -> str:
+    """rosbag2's format_file_size: B, KiB, MiB, GiB, TiB with one decimal above bytes."""
+    size = float(n)
+    units = ['B', 'KiB', 'MiB', 'GiB', 'TiB']
+    i = 0
+    while size >= 1024 and i < 4:
+        size /= 1024
+        i += 1
+    return f'{size:.0f} {units[i]}' if i == 0 else f'{size:.1f} {units[i]}'
+
+
+def guarded(prog: str):
+    """Decorator for main(): an unexpected exception becomes one error line and exit 1
+    (set DSDM_DEBUG=1 to see the traceback); Ctrl-C outside our own handling exits 130."""
+    def wrap(fn):
+        import functools
+        import os
+
+        @functools.wraps(fn)
+        def main(argv=None):
+            try:
+                return fn(argv)
+            except KeyboardInterrupt:
+                return 130
+            except SystemExit:
+                raise
+            except Exception as e:  # noqa: BLE001 - the user gets one line, never a traceback
+                if os.environ.get('DSDM_DEBUG'):
+                    raise
+                error(prog, f'unexpected {type(e).__name__}: {e}')
+                return EXIT_ERROR
+        return main
+    return wrap
