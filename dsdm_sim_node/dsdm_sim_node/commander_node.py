@@ -19,6 +19,7 @@ from bisect import bisect_right
 
 import rclpy
 import yaml
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time import Time
@@ -102,7 +103,10 @@ class CommanderNode(Node):
         self.sent = 0
         self.done = False
         self.msg = Command()
-        self.timer = self.create_timer(0.005, self._tick)  # ROS time: follows /clock in sim
+        # Ticks on the steady clock (a sim-time timer would not fire before the first /clock);
+        # what is published is decided on ROS time (sim time with use_sim_time).
+        self.timer = self.create_timer(0.005, self._tick,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _tick(self):
         if self.pub.get_subscription_count() < self.wait_subscribers:
@@ -110,7 +114,6 @@ class CommanderNode(Node):
         now_abs = self.get_clock().now().nanoseconds * 1e-9
         if self.base != self.base:
             self.base = now_abs
-            self.get_logger().info(f'commanding from t = {now_abs:.3f} s')
         now = now_abs - self.base
         horizon = now + self.lead
         if self.duration > 0.0:
@@ -122,6 +125,11 @@ class CommanderNode(Node):
             start = max(now, 0.0)
         for t in self.schedule.stamps_between(start, horizon, self.grid):
             self._publish(t)
+        if self.published_until < 0.0:
+            # a plain line on stdout, flushed: the experiment runner waits for it
+            print(f'[commander] commanding from t = {start + self.base:.3f} s '
+                  f'({"sim" if self.sim_time else "wall"} time), {self.sent} commands ahead',
+                  flush=True)
         self.published_until = max(start, horizon)
         if self.duration > 0.0 and now >= self.duration:
             self.done = True

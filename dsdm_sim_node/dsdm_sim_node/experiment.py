@@ -154,15 +154,21 @@ def _wait_alive(group: _Group, procs, predicate, timeout: float, what: str):
 
 def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
                    driver_overrides: dict | None = None, namespace: str | None = None,
-                   report: bool = True, progress=print) -> ExperimentResult:
-    """Run one scenario (see module doc); never raises for a failed run, returns ok=False."""
+                   report: bool = True, progress=print,
+                   duration: float | None = None) -> ExperimentResult:
+    """Run one scenario (see module doc); never raises for a failed run, returns ok=False.
+    `duration` [s sim] shortens (or lengthens) the scenario's own duration."""
     t_wall = time.monotonic()
     out_dir = os.path.abspath(out_dir)
     bag = os.path.join(out_dir, 'bag')
     res = ExperimentResult(scenario_name, out_dir, bag, False, 0.0)
     try:
         scenario = load_scenario(scenario_name)
-        schedule, duration = schedule_of(scenario)
+        schedule, scenario_duration = schedule_of(scenario)
+        if duration is None:
+            duration = scenario_duration
+        elif not (math.isfinite(duration) and duration > 0.0):
+            raise ExperimentError(f'duration: must be > 0 s, got {duration!r}')
         overrides = dict(scenario.command.get('driver', {}) or {})
         overrides.update(driver_overrides or {})
         for k, v in overrides.items():
@@ -204,6 +210,12 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         if not realtime:
             cmd_args += param('use_sim_time', True)
         commander = group.start('commander', cmd_args)
+        # The commander publishes its first commands (stamped from t = 0, ahead of the clock)
+        # once the driver and the recorder listen; only then may the sim start, so the same
+        # commands meet the same control steps in every run.
+        _wait_alive(group, (record, driver, commander),
+                    lambda: b'commanding from' in open(commander.log, 'rb').read(), 60.0,
+                    'the commander to reach the driver and the recorder')
         sim_args = [_exe('dsdm_sim_node', 'node'), '--duration', f'{duration:.6f}',
                     '--wait-for', 'dsdm/hw/feedback=2', '--wait-for', 'dsdm/sim/truth=1',
                     '--wait-for', 'dsdm/hw/effort=2', '--wait-for', 'dsdm/state=1',
@@ -227,11 +239,11 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         if sim.popen.returncode != 0:
             raise ExperimentError(f'sim exited with {sim.popen.returncode}:\n{group.tail(sim)}')
         time.sleep(0.3)  # let the last messages reach the recorder
-        for p in (commander, driver):
-            group.stop(p)
-        rc = group.stop(record)
+        rc = group.stop(record)     # first: the bag ends with the run, not with the shutdown
         if rc != 0:
             raise ExperimentError(f'recorder exited with {rc}:\n{group.tail(record)}')
+        for p in (commander, driver):
+            group.stop(p)
     except ExperimentError as e:
         res.error = str(e)
         return res
@@ -291,6 +303,8 @@ def _parser():
     p.add_argument('--scenario', required=False, help='scenario name (config/scenarios) or path')
     p.add_argument('--out', default=None, help='output directory (default runs/<scenario>)')
     p.add_argument('--realtime', action='store_true', help='1 kHz wall clock instead of lockstep')
+    p.add_argument('--duration', type=float, default=None,
+                   help="sim time [s] of the run (default: the scenario's duration)")
     p.add_argument('-p', '--driver-param', action='append', default=[], metavar='KEY:=VALUE',
                    help='driver parameter override, e.g. -p driver.preparation_enabled:=false')
     p.add_argument('--list', action='store_true', help='list the scenarios and exit')
@@ -323,7 +337,8 @@ def main(argv=None) -> int:
         print(f'experiment: {e}', file=sys.stderr)
         return 2
     out = args.out or os.path.join('runs', args.scenario)
-    res = run_experiment(args.scenario, out, realtime=args.realtime, driver_overrides=overrides)
+    res = run_experiment(args.scenario, out, realtime=args.realtime, driver_overrides=overrides,
+                         duration=args.duration)
     if not res.ok:
         print(f'experiment {args.scenario}: FAILED: {res.error}', file=sys.stderr)
         return 1
