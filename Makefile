@@ -10,6 +10,7 @@ SHELL := /bin/bash
 DOMAIN ?= $(shell echo $$(( ($$$$ % 80) + 11 )))
 RUN_ENV = . .setup/env.sh && export ROS_DOMAIN_ID=$(DOMAIN) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 PYTEST_ARGS ?=
+TESTS ?= test
 REALTIME ?= 0
 
 .PHONY: help setup build test demo bench clean
@@ -26,7 +27,7 @@ setup build:
 
 test: setup
 	@$(RUN_ENV) && echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID" && rc=0 && \
-	  { python -m pytest test $(PYTEST_ARGS) || rc=$$?; } && \
+	  { python -m pytest $(TESTS) $(PYTEST_ARGS) || rc=$$?; } && \
 	  if [ $$rc -eq 5 ]; then echo "[test] pytest collected no tests (exit 5)"; rc=0; fi && exit $$rc
 
 demo: setup
