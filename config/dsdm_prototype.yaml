@@ -57,6 +57,18 @@
       contact_velocity_drop: 0.5     # [rad/s] output velocity drop within the window => contact
       contact_window: 0.004          # [s] window of the output velocity drop test
       contact_min_speed: 0.3         # [rad/s] detector armed only above this output speed
+      encoder_noise_ticks: 1         # [ticks] count jitter the velocity estimator smooths
+                                     # (a quadrature count toggling at an edge: +-1)
+      encoder_jump_ticks: 200        # [ticks] deviation from the predicted angle => implausible
+                                     # (> 178 = M1 at no-load speed for one 1 ms period)
+      max_rejected_samples: 3        # [-] implausible samples (jump, stuck, non-finite) held;
+                                     # this many within 1 s -> FAULT
+      max_missing_samples: 1         # [-] feedback pacing: lost samples held (last effort),
+                                     # more in one gap -> FAULT
+      hold_gain: 30.0                # [1/s] brake fault: M2 holds the output angle (PD at this
+                                     # bandwidth), M1 holds w1 at 0, brake request kept
+      torque_fault_threshold: 0.015  # [N*m] M1-port torque residual => motor torque lost
+                                     # (0 = off; quantisation noise <= 0.004 on the prototype)
       joint_name: "dsdm_joint"       # sensor_msgs/JointState name of the output joint
       joint_state_rate: 100.0        # [Hz] joint_states publication rate (<= control_rate)
 
@@ -75,3 +87,15 @@
       seed: 1                        # [-] noise seed (runs are bit-identical for equal seeds)
       scenario: ""                   # scenario name in config/scenarios or a path; "" = free motion
       publish_clock: true            # [bool] publish /clock (lockstep) so use_sim_time nodes follow
+      # --- injected fault (dsdm_sim_node/faults.py; a scenario's faults: list gives several) ---
+      fault: ""                      # "" = none | brake_no_engage | brake_late | brake_slip |
+                                     # encoder_jump | encoder_frozen | feedback_dropout |
+                                     # sequence_gap | torque_loss | restart
+      fault_time: 0.0                # [s] onset, sim time
+      fault_duration: 0.0            # [s] how long it lasts (0 = until the end of the run)
+      fault_motor: "m1"              # [-] m1 | m2: motor of encoder_* and torque_loss
+      fault_ticks: 0                 # [counts] encoder_jump: size of the jump
+      fault_periods: 1               # [-] feedback_dropout: missing samples; sequence_gap: jump
+                                     # of the sequence; restart: samples without feedback
+      fault_delay: 0.0               # [s] brake_late: extra engage delay
+      fault_holding_torque: 0.0      # [N*m] brake_slip: holding torque at M1 while it lasts

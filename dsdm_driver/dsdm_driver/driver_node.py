@@ -16,6 +16,10 @@ hardware (dsdm/hw/effort, dsdm/hw/feedback) and start the control loop, which an
 hardware with the fail-safe (zero torque, brake engaged) until activated; activate = torque
 enabled (unless ~/enable false); deactivate / cleanup / shutdown = the fail-safe effort is
 published at once. `driver.autostart` configures and activates at start.
+Restart: when the first feedback sample shows the drive disabled while the plant moves (its
+effort watchdog tripped because the previous driver stopped answering under way; its power-off
+brake is then closed), the driver comes up with the torque off (~/enable false: fail-safe
+efforts, brake engaged) and stays so until ~/enable true; it then takes over in HIGH_FORCE.
 
 Pacing (driver.pacing):
   realtime  the control loop runs in its own thread on absolute deadlines at driver.control_rate
@@ -58,6 +62,18 @@ from .ros_io import PolledCallbackGroup, Waiter, take_all, take_latest
 from .ros_params import RuntimeValidator, declare_section_parameters
 
 SECTIONS = ('plant', 'driver')
+# Publisher histories: HW_QOS / STATE_QOS (reliable, keep-last, volatile: what the readers and
+# the interface are specified with) but 1000 samples deep. A lockstep sim waits for the driver,
+# not for recorders: a recorder that lags (4 pairs on a loaded 2-core machine: hundreds of
+# samples) would otherwise lose what a 10-deep writer history overwrote. Depth is not part of
+# QoS matching, and readers take the newest, so nothing else changes.
+_DEEP = 1000
+
+
+def _deep(qos):
+    from rclpy.qos import QoSProfile
+    return QoSProfile(history=qos.history, depth=max(qos.depth, _DEEP),
+                      reliability=qos.reliability, durability=qos.durability)
 NODE_NAME = 'dsdm_driver'
 WARN_PERIOD_S = 1.0        # throttle of the bad-input warnings
 TRANSITION_WAIT_S = 0.2    # how long a transition waits for the loop to publish the fail-safe
@@ -98,10 +114,13 @@ class DriverNode(LifecycleNode):
         self._warn_t = -math.inf
         self._warned = (0, 0)
         self._faults_logged = 0
+        self._first_feedback = True        # the restart rule (module doc) is checked once
+        self.sent_effort = 0               # messages published (the node's own count; printed
+        self.sent_state = 0                # at exit: what a recorder must have received)
         self.configure_error = ''
         # the application side lives as long as the node (a commander and monitors can connect
         # before the hardware is); the hardware side is connected on configure
-        self._state_pub = self.create_publisher(State, 'dsdm/state', STATE_QOS)
+        self._state_pub = self.create_publisher(State, 'dsdm/state', _deep(STATE_QOS))
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._cmd_sub = self.create_subscription(Command, 'dsdm/command', lambda m: None,
@@ -166,7 +185,8 @@ class DriverNode(LifecycleNode):
         self._param_cb = self.add_on_set_parameters_callback(self._validator)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         # hardware interface (a plain publisher: the fail-safe must go out in every state)
-        self._effort_pub = self.create_publisher(ActuatorEffort, 'dsdm/hw/effort', HW_QOS)
+        self._effort_pub = self.create_publisher(ActuatorEffort, 'dsdm/hw/effort',
+                                                 _deep(HW_QOS))
         self._pubs = [self._effort_pub]
         self._fb_sub = self.create_subscription(ActuatorFeedback, 'dsdm/hw/feedback',
                                                 lambda m: None, HW_QOS,
@@ -226,7 +246,26 @@ class DriverNode(LifecycleNode):
         if self._guard is not None:
             self._guard.trigger()
         if not self._failsafe_event.wait(TRANSITION_WAIT_S):
-            self._effort_pub.publish(cv.pack_failsafe_effort(self._last_seq, self._ros_now_ns()))
+            self._publish_failsafe()
+
+    def _flush(self, pubs, timeout_s: float = 3.0) -> None:
+        """Wait (bounded) until every reliable reader, e.g. a lagging recorder, has
+        acknowledged what these publishers sent: destroying a publisher drops the rest."""
+        if not self.context.ok():
+            return
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout_s
+        for pub in pubs:
+            left = deadline - time.monotonic()
+            if pub is not None and left > 0.0:
+                try:
+                    pub.wait_for_all_acked(Duration(seconds=left))
+                except Exception:  # noqa: BLE001 - shutting down anyway
+                    pass
+
+    def _publish_failsafe(self) -> None:
+        self._effort_pub.publish(cv.pack_failsafe_effort(self._last_seq, self._ros_now_ns()))
+        self.sent_effort += 1
 
     def _teardown(self) -> None:
         self._active = False
@@ -238,7 +277,8 @@ class DriverNode(LifecycleNode):
             self._thread.join(2.0)
             self._thread = None
         if self._pubs:
-            self._effort_pub.publish(cv.pack_failsafe_effort(self._last_seq, self._ros_now_ns()))
+            self._publish_failsafe()
+        self._flush([self._effort_pub] if self._pubs else [])
         if self._param_cb is not None:
             self.remove_on_set_parameters_callback(self._param_cb)
             self._param_cb = None
@@ -296,8 +336,7 @@ class DriverNode(LifecycleNode):
         except Exception as e:  # noqa: BLE001 - never die silently with torque on
             self._running = False
             try:
-                self._effort_pub.publish(cv.pack_failsafe_effort(self._last_seq,
-                                                                 self._ros_now_ns()))
+                self._publish_failsafe()
             except Exception:  # noqa: BLE001
                 pass
             if rclpy.ok():
@@ -320,8 +359,13 @@ class DriverNode(LifecycleNode):
 
     def _take_commands(self, t: float, realtime: bool, offset_s: float) -> None:
         cmds = self._cmds
-        if not take_all(self._cmd_sub, cmds):
-            return
+        try:
+            if not take_all(self._cmd_sub, cmds):
+                return
+        except Exception:  # noqa: BLE001 - an undecodable command must not stop the loop
+            self._ctrl.filter.rejected += 1
+            if not cmds:
+                return
         ctrl = self._ctrl
         for msg, _info in cmds:
             st = msg.header.stamp
@@ -340,10 +384,12 @@ class DriverNode(LifecycleNode):
         time of the feedback it answers), then joint_states every N cycles."""
         eb = cv.pack_effort(out, effort_stamp_ns)
         self._effort_pub.publish(eb)
+        self.sent_effort += 1
         self._effort_bytes = eb
         self._last_seq = out.sequence
         self._state_pub.publish(cv.pack_state(out, state_stamp_ns, period, compute,
                                               self._overruns))
+        self.sent_state += 1
         self._cycles += 1
         if self._cycles % self._joint_every == 0:
             cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
@@ -352,8 +398,32 @@ class DriverNode(LifecycleNode):
             self._failsafe_event.set()
         if out.faults != self._faults_logged:         # an event, logged once
             self._faults_logged = out.faults
-            self.get_logger().error(f'FAULT (zero torque, brake engaged until ~/clear_fault): '
+            how = ('M2 holds the output, brake requested' if out.fault_reaction == 'hold'
+                   else 'zero torque, brake engaged')
+            self.get_logger().error(f'FAULT ({how}; latched until ~/clear_fault): '
                                     f'{out.fault}')
+
+    def _enabled(self) -> bool:
+        """Torque on this cycle: active and ~/enable true."""
+        return self._active and self._torque_enabled
+
+    def _check_restart(self, fb) -> None:
+        """On the first decoded feedback sample: a drive that reports itself disabled while
+        the plant moves has lost its previous driver under way: come up with the torque off.
+        (Disabled at rest, e.g. a cold start, is taken over as usual.)"""
+        self._first_feedback = False
+        m = self._ctrl.model
+        w1, w2 = fb[3], fb[5]
+        w_o = m.output_velocity(w1, w2) if math.isfinite(w1) and math.isfinite(w2) else 0.0
+        moving = abs(w_o) >= max(self._drv.contact_min_speed, 0.05) or \
+            (math.isfinite(w1) and abs(w1) >= self._drv.w_eps)
+        if not fb[8] and moving:            # drive_enabled false, and the plant moves
+            self._torque_enabled = False
+            self.get_logger().warn(
+                f'the drive reports itself disabled while the plant moves (output '
+                f'{w_o:.2f} rad/s): its effort watchdog tripped, a previous driver stopped '
+                'answering under way; its power-off brake is engaged. Torque stays off until '
+                '~/enable true, which takes over in HIGH_FORCE')
 
     def _warn_bad_input(self, out) -> None:
         now = time.monotonic()
@@ -367,8 +437,11 @@ class DriverNode(LifecycleNode):
             self.get_logger().warn(
                 f'rejected input: {dc} command(s) (non-finite torque, unknown mode, or stamped '
                 f'more than {COMMAND_MAX_LEAD:g} s ahead of the driver clock), '
-                f'{df} feedback sample(s) (non-finite or out of order) since the last warning; '
-                f'totals {cur[0]} / {cur[1]}')
+                f'{df} feedback sample(s) (undecodable, out of order, non-finite, encoder jump '
+                f'or stuck encoder) since the last warning; totals {cur[0]} / {cur[1]} '
+                f'(implausible {out.implausible_samples}, stuck {out.stuck_samples}, '
+                f'non-finite {out.nonfinite_samples}, re-based {out.encoder_rebases}, lost '
+                f'{out.lost_samples} in {out.feedback_gaps} gap(s))')
 
     def _joint_divider(self, rate: float) -> int:
         return max(1, int(round(rate / self._drv.joint_state_rate)))
@@ -399,9 +472,11 @@ class DriverNode(LifecycleNode):
                 if fb is None:
                     ctrl.count_rejected_feedback()
                 else:
+                    if self._first_feedback:
+                        self._check_restart(fb)
                     cv.feedback_to_controller(ctrl, t, fb)
                     fb_stamp_ns = fb[0]
-            out = ctrl.step(t, self._active and self._torque_enabled)
+            out = ctrl.step(t, self._enabled())
             compute = (mono_ns() - start_ns) * 1e-9
             period = loop.last_period
             self._publish_cycle(out, wall_ns, fb_stamp_ns or wall_ns,
@@ -438,7 +513,7 @@ class DriverNode(LifecycleNode):
                 self._service_requests(last_stamp if have_fb else 0.0, silent < wall_timeout)
                 if not have_fb:
                     continue
-                enable = self._active and self._torque_enabled
+                enable = self._enabled()
                 if silent >= wall_timeout and enable and \
                         ctrl.phase not in (PHASE_DISABLED, PHASE_FAULT):
                     ctrl.fault(f'no feedback for {silent:.3f} s (wall clock; '
@@ -453,6 +528,8 @@ class DriverNode(LifecycleNode):
             if fb is None:
                 ctrl.count_rejected_feedback()
                 continue
+            if self._first_feedback:
+                self._check_restart(fb)
             start_ns = now_ns
             stamp_ns = fb[0]
             t = stamp_ns * 1e-9
@@ -463,16 +540,19 @@ class DriverNode(LifecycleNode):
                 # the sim re-published a sample already answered (lockstep start-up, before it
                 # heard us): answer it again with the same effort
                 self._effort_pub.publish(self._effort_bytes)
+                self.sent_effort += 1
                 last_fb_mono = now_ns
                 continue
-            if status == FEEDBACK_REJECTED:
-                self._warn_bad_input(ctrl.out)
+            if status == FEEDBACK_REJECTED and not ctrl.held_sample:
+                self._warn_bad_input(ctrl.out)   # out of order, undecodable: not answered
                 continue
+            # accepted, or in order but implausible (answered with the held estimate: the
+            # lockstep sim waits for this sequence)
             last_fb_mono = now_ns
             period = t - last_stamp if have_fb else 0.0
             have_fb = True
             last_stamp, last_stamp_ns = t, stamp_ns
-            out = ctrl.step(t, self._active and self._torque_enabled)
+            out = ctrl.step(t, self._enabled())
             compute = (mono_ns() - start_ns) * 1e-9
             self._publish_cycle(out, stamp_ns, stamp_ns, period, compute)
             stats.add(period, (mono_ns() - start_ns) * 1e-9)
@@ -530,6 +610,15 @@ class DriverNode(LifecycleNode):
             'sync_timeouts': o.sync_timeouts, 'resyncs': o.resyncs,
             'aborted_shifts': o.aborted_shifts, 'contacts_detected': o.contacts_detected,
             'auto_downshifts': o.auto_downshifts, 'faults': o.faults,
+            'fault_reaction': o.fault_reaction,
+            'feedback_restarts': o.feedback_restarts, 'lost_samples': o.lost_samples,
+            'feedback_gaps': o.feedback_gaps, 'implausible_samples': o.implausible_samples,
+            'stuck_samples': o.stuck_samples, 'nonfinite_samples': o.nonfinite_samples,
+            'held_samples': o.held_samples, 'encoder_rebases': o.encoder_rebases,
+            'estimator_resets': o.estimator_resets,
+            'illegal_transitions': o.illegal_transitions,
+            'torque_residual': o.torque_residual,
+            'sent_effort': self.sent_effort, 'sent_state': self.sent_state,
         })
         for k, c in cur.items():
             v['new_' + k] = c - prev.get(k, 0)
@@ -611,8 +700,11 @@ def main(argv=None):
                     node._teardown()
             except Exception:  # noqa: BLE001 - shutting down anyway
                 pass
+            node._flush([node._state_pub])
             executor.remove_node(node)
             node.destroy_node()
+            print(f'[driver] sent_effort={node.sent_effort} sent_state={node.sent_state}',
+                  flush=True)
         rclpy.try_shutdown()
     return rc
 

@@ -141,6 +141,20 @@ SPECS: tuple[ParamSpec, ...] = (
        low_open=True, runtime=True),
     _f('driver.contact_min_speed', 'rad/s', 'contact detector armed above this output speed',
        0.0, 1e3, runtime=True),
+    _i('driver.encoder_noise_ticks', 'ticks', 'peak count jitter of the encoders that the '
+       'velocity estimator smooths (0 = ideal encoder: the drive velocity clamped to one count '
+       'per period of the encoders)', 0, 1000, runtime=True),
+    _i('driver.encoder_jump_ticks', 'ticks', 'a sample whose angle deviates from the '
+       'prediction by more counts is implausible (rejected)', 1, 1 << 30, runtime=True),
+    _i('driver.max_rejected_samples', '-', 'implausible samples (encoder jump, stuck encoder, '
+       'non-finite values; each answered with the held estimate) within 1 s that fault', 1,
+       100000, runtime=True),
+    _i('driver.max_missing_samples', '-', 'feedback pacing: lost samples (sequence gap) over '
+       'which the last effort is held; more -> fault', 0, 100000, runtime=True),
+    _f('driver.hold_gain', '1/s', 'bandwidth of the output position hold by M2 in a brake '
+       'fault (the "M2 holds" reaction)', 0.0, 1e4, low_open=True, runtime=True),
+    _f('driver.torque_fault_threshold', 'N*m', 'M1-port torque residual (motor torque lost '
+       'on M1 or M2) that faults; 0 = off', 0.0, 100.0, runtime=True),
     _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint'),
     _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
        low_open=True),
@@ -163,6 +177,19 @@ SPECS: tuple[ParamSpec, ...] = (
     _i('sim.seed', '-', 'noise seed', 0, (1 << 31) - 1),
     _s('sim.scenario', 'scenario name in config/scenarios, or a path; empty = free motion'),
     _b('sim.publish_clock', 'publish /clock (lockstep)'),
+    # injected fault (one; a scenario's faults: list gives any number; dsdm_sim_node/faults.py)
+    _s('sim.fault', 'injected fault; empty = none', ('', 'brake_no_engage', 'brake_late',
+       'brake_slip', 'encoder_jump', 'encoder_frozen', 'feedback_dropout', 'sequence_gap',
+       'torque_loss', 'restart')),
+    _f('sim.fault_time', 's', 'onset of the injected fault, sim time', 0.0, 1e6),
+    _f('sim.fault_duration', 's', 'how long the fault lasts (0 = until the end)', 0.0, 1e6),
+    _s('sim.fault_motor', 'motor of an encoder or torque fault', ('m1', 'm2')),
+    _i('sim.fault_ticks', 'counts', 'encoder_jump: size of the jump', -(1 << 30), 1 << 30),
+    _i('sim.fault_periods', '-', 'feedback_dropout: missing samples; sequence_gap: sequence '
+       'jump; restart: samples without feedback while the drive reboots', 1, 1 << 30),
+    _f('sim.fault_delay', 's', 'brake_late: extra engage delay', 0.0, 10.0),
+    _f('sim.fault_holding_torque', 'N*m', 'brake_slip: holding torque at M1 while it lasts',
+       0.0, 1000.0),
 )
 
 SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
@@ -219,6 +246,12 @@ class DriverParams:
     contact_velocity_drop: float
     contact_window: float
     contact_min_speed: float
+    encoder_noise_ticks: int
+    encoder_jump_ticks: int
+    max_rejected_samples: int
+    max_missing_samples: int
+    hold_gain: float
+    torque_fault_threshold: float
     joint_name: str
     joint_state_rate: float
 
@@ -241,6 +274,14 @@ class SimParams:
     seed: int
     scenario: str
     publish_clock: bool
+    fault: str
+    fault_time: float
+    fault_duration: float
+    fault_motor: str
+    fault_ticks: int
+    fault_periods: int
+    fault_delay: float
+    fault_holding_torque: float
 
     def replace(self, **changes) -> 'SimParams':
         return _replace(self, changes)
@@ -331,6 +372,15 @@ def _cross_check(values: Mapping[str, Any]) -> None:
     if has('driver.feedback_timeout', 'driver.control_rate') and \
             values['driver.feedback_timeout'] < 2.0 / values['driver.control_rate']:
         raise ParameterError('driver.feedback_timeout: must cover at least two control periods')
+    if has('driver.w_eps', 'plant.m1_encoder_ticks', 'driver.control_rate'):
+        # the brake is requested below w_eps - one count per period (estimator.py): below two
+        # counts per period the encoder cannot tell |w1| < w_eps at all
+        quantum = 2.0 * math.pi / values['plant.m1_encoder_ticks'] * values['driver.control_rate']
+        if values['driver.w_eps'] <= 2.0 * quantum:
+            raise ParameterError(
+                f"driver.w_eps: {values['driver.w_eps']} rad/s is within two M1 encoder counts "
+                f'per control period ({2.0 * quantum:.3g} rad/s with plant.m1_encoder_ticks and '
+                'driver.control_rate): the encoder cannot resolve it')
     if has('driver.feedback_wall_timeout', 'driver.feedback_timeout') and \
             values['driver.feedback_wall_timeout'] < values['driver.feedback_timeout']:
         raise ParameterError('driver.feedback_wall_timeout: must not be shorter than '

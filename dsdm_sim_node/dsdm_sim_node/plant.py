@@ -195,6 +195,10 @@ class Plant:
         self.event_log = None          # set to a list to record (t, tag) of every event
         self.fast = True               # False: every period through the general path (tests)
         self._uniform = True
+        # injected brake faults (set_brake_fault)
+        self._p_nominal = params
+        self.engage_blocked = False
+        self.engage_extra_delay = 0.0
         # per-period integrals
         self._acc_t1 = self._acc_t2 = self._acc_ct = 0.0
         self._settle()
@@ -295,8 +299,9 @@ class Plant:
         if req:
             if self._pending == _RELEASE:
                 self._pending = 0
-            elif not closed and self._pending != _ENGAGE:
-                self._pending, self._pending_t = _ENGAGE, self.p.brake_engage_delay
+            elif not closed and self._pending != _ENGAGE and not self.engage_blocked:
+                self._pending, self._pending_t = \
+                    _ENGAGE, self.p.brake_engage_delay + self.engage_extra_delay
         else:
             if self._pending == _ENGAGE:
                 self._pending = 0
@@ -304,6 +309,30 @@ class Plant:
                 self._pending, self._pending_t = _RELEASE, self.p.brake_release_delay
         if self._pending and self._pending_t <= 0.0:
             self._timer_event()
+
+    def set_brake_fault(self, engage_blocked: bool = False, extra_engage_delay: float = 0.0,
+                        holding_torque=None) -> None:
+        """Injected brake faults (dsdm_sim_node.faults): while `engage_blocked` an engage
+        request does not close the brake (a pending engage is dropped; once unblocked with the
+        request still on it engages after the normal delay); engage requests made meanwhile
+        take `extra_engage_delay` [s] longer; `holding_torque` [N*m] replaces the brake's
+        holding torque (slip torque min(slip, holding)), None restores it."""
+        was_blocked = self.engage_blocked
+        self.engage_blocked = bool(engage_blocked)
+        self.engage_extra_delay = float(extra_engage_delay)
+        if holding_torque is None:
+            self.p = self._p_nominal
+        elif holding_torque != self.p.brake_holding_torque:
+            h = max(float(holding_torque), 1e-9)
+            self.p = self._p_nominal.replace(
+                brake_holding_torque=h,
+                brake_slip_torque=min(self._p_nominal.brake_slip_torque, h))
+        if self.engage_blocked and self._pending == _ENGAGE:
+            self._pending = 0
+        elif was_blocked and not self.engage_blocked and self.brake_request and \
+                self.brake == OPEN and not self._pending:
+            self._pending, self._pending_t = \
+                _ENGAGE, self.p.brake_engage_delay + self.engage_extra_delay
 
     # ---- forcing and guards ------------------------------------------------------------------
     def _forcing(self, s: float):

@@ -22,6 +22,8 @@ Format (every key documented with its unit in the files themselves):
       changes:                         # optional, later commands: [{time [s], torque?, mode?,
         - {time: 0.5, mode: high_force}   #   expected_impulse?}], in increasing time
       driver: {}                       # optional driver.* parameter overrides for the run
+    faults:                            # optional injected faults (faults.py), sim time onsets:
+      - {type: encoder_jump, time: 0.2, motor: m1, ticks: 500}
 
 `load_scenario('fixed_ground')` finds config/scenarios/fixed_ground.yaml (installed share first,
 then the source tree); a value containing '/' or ending in .yaml is a path. Every error names the
@@ -39,6 +41,7 @@ import yaml
 from dsdm_driver.params import SPEC_BY_NAME, ParameterError, validate_value
 
 from . import environments as envs
+from . import faults as flt
 
 MODE_NAMES = {'high_speed': 1, 'high_force': 2}
 
@@ -82,6 +85,7 @@ class Scenario:
     initial: dict = field(default_factory=dict)
     environment: dict = field(default_factory=lambda: {'type': 'free'})
     command: dict = field(default_factory=dict)
+    faults: tuple = ()
 
     def build_environment(self) -> envs.Environment:
         e = dict(self.environment)
@@ -182,10 +186,10 @@ def _impulse(where, key, value):
 def validate(doc: Any, where: str) -> Scenario:
     if not isinstance(doc, dict):
         raise ScenarioError(f'{where}: expected a mapping with initial/environment/command')
-    unknown = set(doc) - {'name', 'description', 'initial', 'environment', 'command'}
+    unknown = set(doc) - {'name', 'description', 'initial', 'environment', 'command', 'faults'}
     if unknown:
         raise ScenarioError(f'{where}: {sorted(unknown)[0]}: unknown key (expected name, '
-                            'description, initial, environment, command)')
+                            'description, initial, environment, command, faults)')
     sc = Scenario(path=where)
     sc.name = str(doc.get('name') or os.path.splitext(os.path.basename(where))[0])
     sc.description = str(doc.get('description', ''))
@@ -284,6 +288,10 @@ def validate(doc: Any, where: str) -> Scenario:
             raise ScenarioError(f'{where}: command.{e}') from None
     c_out['driver'] = d_out
     sc.command = c_out
+    try:
+        sc.faults = flt.validate_list('faults', doc.get('faults'))
+    except flt.FaultError as e:
+        raise ScenarioError(f'{where}: {e}') from None
     return sc
 
 

@@ -11,6 +11,9 @@ Per sample (once per control period) for M1 and M2:
 Noise comes from one `random.Random(sim.seed)`, drawn in a fixed order, so equal seeds give
 bit-identical samples. The brake flag is the true mechanical state (engaged = locked or slipping)
 when `sim.brake_sensed`, else False (the driver must then assume it).
+Injected encoder faults (faults.py): `offset_ticks[i]` counts are added to motor i's counter (the
+drive's velocity sees the jump), `freeze[i]` makes the reading of motor i (angle and velocity)
+repeat the one of the sample in which it was set.
 """
 from __future__ import annotations
 
@@ -40,9 +43,12 @@ class Sensors:
         self._prev = None
         self._v1 = self._v2 = 0.0
         self._queue = collections.deque(maxlen=self.latency + 1)
+        self.offset_ticks = [0, 0]        # injected encoder jump [counts] per motor
+        self.freeze = [False, False]      # injected frozen encoder per motor
+        self._frozen = [None, None]
 
-    def _count(self, theta, ticks):
-        c = math.floor(theta / TWO_PI * ticks)
+    def _count(self, theta, ticks, i=0):
+        c = math.floor(theta / TWO_PI * ticks) + self.offset_ticks[i]
         if self.enc_noise:
             c += self.rng.randint(-self.enc_noise, self.enc_noise)
         return c
@@ -51,8 +57,8 @@ class Sensors:
         """Take the sample of this period from the true angles [rad] (and, for the very first
         sample only, the true velocities [rad/s], as if the drive had been running). Returns the
         published (m1_position, m1_velocity, m2_position, m2_velocity, brake_engaged)."""
-        a1 = self._count(theta1, self.ticks1) * self.res1
-        a2 = self._count(theta2, self.ticks2) * self.res2
+        a1 = self._count(theta1, self.ticks1, 0) * self.res1
+        a2 = self._count(theta2, self.ticks2, 1) * self.res2
         if self._prev is None:
             self._v1, self._v2 = float(w1), float(w2)
         else:
@@ -66,6 +72,15 @@ class Sensors:
         if self.vel_noise:
             v1 += self.rng.gauss(0.0, self.vel_noise)
             v2 += self.rng.gauss(0.0, self.vel_noise)
+        if self.freeze[0] or self.freeze[1] or self._frozen[0] or self._frozen[1]:
+            live = ((a1, v1), (a2, v2))
+            for i in (0, 1):
+                if not self.freeze[i]:
+                    self._frozen[i] = None
+                elif self._frozen[i] is None:
+                    self._frozen[i] = live[i]         # this sample is the last live one
+            (a1, v1) = self._frozen[0] or live[0]
+            (a2, v2) = self._frozen[1] or live[1]
         sample = (a1, v1, a2, v2, bool(brake_engaged) and self.brake_sensed)
         q = self._queue
         if not q:

@@ -8,12 +8,17 @@
     no effort for `effort_timeout` [s of sim time] -> zero torque, brake engaged (power-off), drive
     disabled, until the next effort; non-finite torques are applied as zero and counted
     (`bad_efforts`); the plant saturates torques to the motor envelope and counts it.
+Injected faults (faults.py; sim.fault_* and the scenario's faults: list) are applied here: the
+brake and torque faults through the plant, the encoder faults through the sensors, and the
+sample-stream faults as `silent` (this sample is not published: nobody answers it, call
+step(None)), sequence jumps and the restart of the drive. `fault_events` lists (t, text).
 """
 from __future__ import annotations
 
 import math
 
 from . import cdr
+from . import faults as flt
 from .plant import Plant
 from .scenario import Scenario
 from .sensors import Sensors
@@ -44,6 +49,18 @@ class SimCore:
         self.late_efforts = 0
         self._sample = None
         self._sample_seq = -1
+        # injected faults
+        self.faults = tuple(sorted(flt.from_params(sim_params) + tuple(self.scenario.faults),
+                                   key=lambda f: f.time))
+        self._fired = [False] * len(self.faults)
+        self._brake_fault = (False, 0.0, None)
+        self.torque_lost = [False, False]
+        self.silent_left = 0           # samples (from the current one) that are not published
+        self.rebooting = False         # restart fault: the drive is down
+        self.restarts = 0
+        self.dropped_samples = 0
+        self.fault_events = []         # (t, text)
+        self._faults_at(self.plant.t)
 
     # ---- samples -----------------------------------------------------------------------------
     def _stamp(self):
@@ -59,7 +76,78 @@ class SimCore:
 
     @property
     def drive_enabled(self) -> bool:
-        return self._effort[3] and not self.watchdog_tripped
+        return self._effort[3] and not self.watchdog_tripped and not self.rebooting
+
+    @property
+    def silent(self) -> bool:
+        """The current sample is not published (dropout, restart): nobody answers it."""
+        return self.silent_left > 0
+
+    # ---- injected faults ---------------------------------------------------------------------
+    def _faults_at(self, t: float) -> None:
+        """Apply the faults for the sample at t and the period that starts there."""
+        if not self.faults:
+            return
+        blocked, extra, hold = False, 0.0, None
+        lost = [False, False]
+        offset = [0, 0]
+        freeze = [False, False]
+        for i, f in enumerate(self.faults):
+            if not f.started(t):
+                continue
+            if not self._fired[i]:
+                self._fired[i] = True
+                self._onset(f, t)
+            act = f.active(t)
+            if f.type == 'brake_no_engage' and act:
+                blocked = True
+            elif f.type == 'brake_late' and act:
+                extra += f.delay
+            elif f.type == 'brake_slip' and act:
+                hold = f.holding_torque if hold is None else min(hold, f.holding_torque)
+            elif f.type == 'torque_loss' and act:
+                lost[f.motor_index] = True
+            elif f.type == 'encoder_jump' and act:
+                offset[f.motor_index] += f.ticks
+            elif f.type == 'encoder_frozen' and act:
+                freeze[f.motor_index] = True
+        if (blocked, extra, hold) != self._brake_fault:
+            self._brake_fault = (blocked, extra, hold)
+            self.plant.set_brake_fault(blocked, extra, hold)
+        self.torque_lost = lost
+        self.sensors.offset_ticks = offset
+        self.sensors.freeze = freeze
+
+    def _onset(self, f, t: float) -> None:
+        self.fault_events.append((t, f.describe()))
+        self.log('warn', f'injected fault at t={t:.3f} s: {f.describe()}')
+        if f.type == 'feedback_dropout':
+            self.silent_left = max(self.silent_left, f.periods)
+            self.dropped_samples += f.periods
+        elif f.type == 'sequence_gap':
+            self.seq += f.periods
+        elif f.type == 'restart':
+            # the drive goes down: zero torque, power-off brake, no feedback for `periods`
+            self.silent_left = max(self.silent_left, f.periods)
+            self.rebooting = True
+            self._effort = (0.0, 0.0, True, False)
+
+    def _reboot_done(self) -> None:
+        """The drive is back: its sequence starts from 0, its sensors from scratch, and it
+        stays disabled (zero torque, brake engaged) until it receives an effort."""
+        self.rebooting = False
+        self.restarts += 1
+        self.seq = 0
+        self._sample_seq = -1
+        offset, freeze = self.sensors.offset_ticks, self.sensors.freeze
+        self.sensors = Sensors(self.pp, self.sp)
+        self.sensors.offset_ticks, self.sensors.freeze = offset, freeze
+        self._effort = (0.0, 0.0, True, False)
+        self._effort_t = self.plant.t
+        self.watchdog_tripped = False
+        self.fault_events.append((self.plant.t, 'restart done: sequence from 0, drive disabled'))
+        self.log('warn', f'drive restarted at t={self.plant.t:.3f} s: sequence from 0, drive '
+                         'disabled until an effort arrives')
 
     def feedback(self) -> bytes:
         a1, v1, a2, v2, brake = self.sample()
@@ -88,6 +176,8 @@ class SimCore:
     def step(self, effort=None) -> None:
         p = self.plant
         t = p.t
+        if self.rebooting:
+            effort = None                  # the drive is down: nothing reaches it
         if effort is not None:
             _, t1, t2, brake, enable = effort
             if not (_isfinite(t1) and _isfinite(t2)):
@@ -105,9 +195,18 @@ class SimCore:
             self.watchdog_trips += 1
             self.log('warn', f'effort watchdog: no effort for {self.effort_timeout * 1e3:.1f} ms '
                              f'at t={t:.3f} s: zero torque, brake engaged')
-        if self.watchdog_tripped:
+        if self.watchdog_tripped or self.rebooting:
             p.step(0.0, 0.0, True, False)
         else:
             t1, t2, brake, enable = self._effort
+            if self.torque_lost[0]:
+                t1 = 0.0                   # injected torque loss: the power stage gives nothing
+            if self.torque_lost[1]:
+                t2 = 0.0
             p.step(t1, t2, brake, enable)
         self.seq += 1
+        if self.silent_left:
+            self.silent_left -= 1
+            if not self.silent_left and self.rebooting:
+                self._reboot_done()
+        self._faults_at(p.t)

@@ -43,6 +43,7 @@ from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from . import cdr
+from . import faults
 from .scenario import load_scenario
 from .sim_core import SimCore
 
@@ -54,6 +55,7 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 SECTIONS = ('plant', 'sim')
+WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before sample 0
 
 USAGE = """\
 usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--help] [--ros-args ...]
@@ -76,6 +78,10 @@ ROS parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):
   sim.scenario    scenario name in config/scenarios (free_motion, fixed_ground, stiff_object,
                   compliant_object, constant_speed_shift) or a path; "" = free motion
   sim.pacing      lockstep | realtime;  plant.*, sim.*: see config/dsdm_prototype.yaml
+  sim.fault       injected fault (brake_no_engage, brake_late, brake_slip, encoder_jump,
+                  encoder_frozen, feedback_dropout, sequence_gap, torque_loss, restart) at
+                  sim.fault_time [s sim], with sim.fault_duration/_motor/_ticks/_periods/
+                  _delay/_holding_torque; a scenario's faults: list gives several
 exit status: 0 done or interrupted, 2 bad parameters or scenario (one error line on stderr).
 """
 
@@ -111,6 +117,7 @@ class SimNode(Node):
             self.pp = P.plant_params(values)
             self.sp = P.sim_params(values)
             self.scenario = load_scenario(self.sp.scenario)
+            faults.from_params(self.sp)          # validated here: errors name the parameter
         except P.ParameterError as e:
             raise _Fail(str(e)) from None
         except Exception as e:  # noqa: BLE001 - rclpy's own override errors
@@ -126,7 +133,12 @@ class SimNode(Node):
         self.lockstep_timeout = self.sp.lockstep_timeout
         self.add_on_set_parameters_callback(
             ros_params.RuntimeValidator(values, SECTIONS, self._on_params))
-        self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback', HW_QOS)
+        # HW_QOS with a 1000-sample writer history: the lockstep does not wait for recorders,
+        # a lagging one must not lose what a 10-deep history would overwrite (matching ignores
+        # depth; the driver takes the newest)
+        self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback', QoSProfile(
+            history=HW_QOS.history, depth=max(HW_QOS.depth, 1000),
+            reliability=HW_QOS.reliability, durability=HW_QOS.durability))
         self.pub_truth = self.create_publisher(SimTruth, 'dsdm/sim/truth', TRUTH_QOS)
         self.publish_clock = self.sp.publish_clock and self.sp.pacing == 'lockstep'
         self.pub_clock = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
@@ -137,6 +149,7 @@ class SimNode(Node):
         self.guard = self.create_guard_condition(lambda: None)
         self.waiter = Waiter(self.context, [self.sub_effort], self.guard)
         self.stop = threading.Event()
+        self.sent_feedback = self.sent_truth = self.sent_clock = 0
         self.error = None
         self.done = threading.Event()
         self.wall = 0.0
@@ -158,6 +171,10 @@ class SimNode(Node):
         while not self.stop.is_set():
             missing = [(t, n) for t, n in wants if self.count_subscribers(t) < n]
             if not missing:
+                # this node sees the subscriptions; the other publishers on these topics (the
+                # driver's effort and state for a recorder) match them moments later: settle,
+                # so that sample 0 and its answer reach every reader
+                self.stop.wait(WAIT_FOR_SETTLE_S)
                 return True
             if time.monotonic() > deadline:
                 self.error_text = 'timed out waiting for subscribers: ' + ', '.join(
@@ -170,6 +187,22 @@ class SimNode(Node):
         self.values = values
         self.core.effort_timeout = values['sim.effort_timeout']
         self.lockstep_timeout = values['sim.lockstep_timeout']
+
+    def flush_publishers(self, timeout_s: float = 5.0) -> None:
+        """Before exiting: wait (bounded) until every reliable reader (a recorder that lags
+        the lockstep) has acknowledged what was published; a process that exits takes its
+        unacknowledged samples with it."""
+        if not self.context.ok():
+            return
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout_s
+        for pub in (self.pub_fb, self.pub_truth, self.pub_clock):
+            if pub is None:
+                continue
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not pub.wait_for_all_acked(Duration(seconds=left)):
+                self.get_logger().warning(f'{pub.topic_name}: not every reader acknowledged '
+                                          'the last samples before exit')
 
     def request_stop(self):
         self.stop.set()
@@ -229,11 +262,18 @@ class SimNode(Node):
             self.done.set()
 
     def _publish_sample(self):
+        """/clock, feedback (unless an injected fault silences this sample) and truth."""
         core = self.core
         if self.pub_clock is not None:
             self.pub_clock.publish(core.clock())
-        self.pub_fb.publish(core.feedback())
+            self.sent_clock += 1
+        if core.silent:
+            core.sample()                  # the drive still samples its encoders
+        else:
+            self.pub_fb.publish(core.feedback())
+            self.sent_feedback += 1
         self.pub_truth.publish(core.truth())
+        self.sent_truth += 1
 
     def _lockstep(self):
         core = self.core
@@ -253,12 +293,15 @@ class SimNode(Node):
             if self.max_steps and steps >= self.max_steps:
                 break
             seq = core.seq
-            if not answered:
+            if core.silent:
+                e = None                   # not published (injected fault): nobody answers
+            elif not answered:
                 # until the first answer, re-send sample 0 (discovery may still be going on)
                 e = self._wait_effort(seq, min(0.1, self.lockstep_timeout))
                 if e is None:
                     if not self.stop.is_set():
                         self.pub_fb.publish(core.feedback())
+                        self.sent_feedback += 1
                     continue
                 answered = True
                 t0 = time.perf_counter()
@@ -351,13 +394,17 @@ def main(argv=None):
             f'{c.plant.t:.3f} s, efforts {c.efforts}, late {c.late_efforts}, bad '
             f'{c.bad_efforts}, saturated {c.plant.saturated_inputs}, watchdog trips '
             f'{c.watchdog_trips}')
-        print(f'[sim] steps={steps} wall={wall:.6f} rate={rate:.1f}', flush=True)
+        print(f'[sim] steps={steps} wall={wall:.6f} rate={rate:.1f} '
+              f'sent_feedback={node.sent_feedback} sent_truth={node.sent_truth} '
+              f'sent_clock={node.sent_clock} restarts={c.restarts} '
+              f'dropped={c.dropped_samples}', flush=True)
         if node.error_text:
             print(f'dsdm_sim_node: error: {node.error_text}', file=sys.stderr)
             rc = 2
         if node.error is not None:
             print(f'dsdm_sim_node: error: the sim loop failed: {node.error!r}', file=sys.stderr)
             rc = 1
+        node.flush_publishers()
         ex.remove_node(node)
     finally:
         if node is not None:
