@@ -370,6 +370,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
         base = subprocess.Popen([baseline_exe, str(rate), str(duration)], stdout=subprocess.PIPE,
                                 text=True)
         cpu0 = _proc_cpu_s(drv.pid)
+        sim_cpu0 = _proc_cpu_s(sim.pid)
         th0 = _thread_cpu_s(drv.pid)
         n0 = probe.count('state')
         m0 = time.monotonic()
@@ -380,6 +381,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             time.sleep(0.05)
         base_out, _ = base.communicate(timeout=30.0)
         cpu1 = _proc_cpu_s(drv.pid)
+        sim_cpu1 = _proc_cpu_s(sim.pid)
         th1 = _thread_cpu_s(drv.pid)
         n1 = probe.count('state')
         m1 = time.monotonic()
@@ -413,7 +415,9 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             math.nan,
             'driver_overruns': overruns,
             'driver_late_fraction': late / len(periods) if periods else math.nan,
+            'driver_period_p50_ms': 1e3 * _pct(periods, 0.50),
             'driver_period_p99_ms': 1e3 * _pct(periods, 0.99),
+            'driver_period_p999_ms': 1e3 * _pct(periods, 0.999),
             'driver_period_max_ms': 1e3 * max(periods) if periods else math.nan,
             'baseline_late_fraction': baseline['late'] / max(1, baseline['periods']),
             'baseline_mean_rate_hz': baseline['rate_hz'],
@@ -421,6 +425,9 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             'baseline_period_max_ms': baseline['max_ns'] * 1e-6,
             'driver_cpu_per_cycle_us': 1e6 * (cpu1 - cpu0) / cycles if cycles else math.nan,
             'driver_cpu_fraction_of_a_core': (cpu1 - cpu0) / wall if wall > 0 else math.nan,
+            # the sim's cycles are its elapsed periods (its loop runs on its own deadlines)
+            'sim_cpu_per_cycle_us': 1e6 * (sim_cpu1 - sim_cpu0) / (wall * rate) if wall > 0
+            else math.nan,
             'driver_cpu_per_cycle_by_thread_us': {
                 k: round(1e6 * (v - th0.get(k, 0.0)) / cycles, 1) for k, v in th1.items()
                 if cycles and v - th0.get(k, 0.0) > 0.0},

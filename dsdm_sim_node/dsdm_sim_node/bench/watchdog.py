@@ -1,0 +1,267 @@
+"""Feedback watchdog in real time: how fast the driver reacts when its drive bridge dies.
+
+    python -m dsdm_sim_node.bench.watchdog [--kills 10] [--feedback-timeout 0.01]
+
+A realtime driver runs against the realtime sim (the stand-in for a drive bridge). The sim is
+SIGKILLed `--kills` times; each time this measures, from the message stamps (all wall clock on
+this machine):
+
+  reaction   first fail-safe effort (enable false, zero torque, brake) - last feedback sample;
+             the goal of issue 4 is feedback_timeout + 5 ms
+  silence    the driver's own figure: how long its watchdog had seen no feedback when it
+             faulted (State.fault "no feedback for X ms")
+  stall      the longest gap between two consecutive driver states around the kill (a stalled
+             control loop would show here, not as a late reaction of the watchdog)
+  recovery   a new sim started: its first feedback seen, then ~/clear_fault (attempts needed;
+             1 = accepted at once)
+  spurious   faults in the second before a kill (a stall of the host longer than
+             feedback_timeout: such runs are not measured, only counted)
+
+The baseline is the same figure's floor, feedback_timeout itself. Prints one line per kill and a
+summary; `run_watchdog()` returns the figures as a dict (`make bench` calls it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+
+def _exe(package, name):
+    from ament_index_python.packages import get_package_prefix
+    return os.path.join(get_package_prefix(package), 'lib', package, name)
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+class _Probe:
+    """Feedback, effort and state of one namespace, stamped, from a spinning thread."""
+
+    def __init__(self, ns: str):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
+        from std_srvs.srv import Trigger
+        self._own = not rclpy.ok()
+        if self._own:
+            rclpy.init()
+        self.node = rclpy.create_node('bench_watchdog', namespace=ns)
+        self.lock = threading.Lock()
+        self.fb, self.eff, self.state = [], [], []
+        # deep: a probe that falls behind must not drop the samples it measures
+        deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+        self.node.create_subscription(ActuatorFeedback, 'dsdm/hw/feedback',
+                                      lambda m: self._add(self.fb, (_stamp(m),)), deep)
+        self.node.create_subscription(
+            ActuatorEffort, 'dsdm/hw/effort',
+            lambda m: self._add(self.eff, (_stamp(m), m.enable, m.brake_engage, m.m1_torque,
+                                           m.m2_torque)), deep)
+        self.node.create_subscription(State, 'dsdm/state',
+                                      lambda m: self._add(self.state, (_stamp(m), m.phase, m.fault)),
+                                      deep)
+        self.clear = self.node.create_client(Trigger, 'dsdm_driver/clear_fault')
+        self._trigger = Trigger
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._run = True
+        self._thread.start()
+
+    def _spin(self):
+        while self._run:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _add(self, lst, item):
+        with self.lock:
+            lst.append(item)
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.fb), list(self.eff), list(self.state)
+
+    def clear_fault(self, timeout: float = 2.0):
+        if not self.clear.wait_for_service(timeout_sec=timeout):
+            return False, 'no ~/clear_fault service'
+        fut = self.clear.call_async(self._trigger.Request())
+        end = time.monotonic() + timeout
+        while not fut.done() and time.monotonic() < end:
+            time.sleep(0.005)
+        if not fut.done():
+            return False, 'no answer'
+        return fut.result().success, fut.result().message
+
+    def close(self):
+        import rclpy
+        self._run = False
+        self._thread.join(2.0)
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        if self._own:
+            rclpy.try_shutdown()
+
+
+def _wait(pred, timeout, poll=0.005):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(poll)
+    return False
+
+
+def _start(args, log):
+    with open(log, 'ab') as out:
+        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def _stop(p, sig=signal.SIGINT, wait=10.0):
+    if p is None or p.poll() is not None:
+        return
+    try:
+        os.killpg(p.pid, sig)
+        p.wait(wait)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait(5.0)
+
+
+PHASE_FAULT = 6
+PHASE_DISABLED = 0
+
+
+def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = '.',
+                 verbose: bool = True) -> dict:
+    ns = f'/bench_wd_{os.getpid()}'
+    ros = ['--ros-args', '-r', f'__ns:={ns}']
+    sim_args = [_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
+                '-p', 'sim.effort_timeout:=10.0']
+    drv = _start([_exe('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
+                  '-p', 'driver.auto_downshift_on_contact:=false',
+                  '-p', f'driver.feedback_timeout:={feedback_timeout}'],
+                 os.path.join(logdir, 'watchdog_driver.log'))
+    probe = _Probe(ns)
+    sim = None
+    rows = []
+    spurious = 0
+    try:
+        for i in range(kills):
+            n_fb = len(probe.snapshot()[0])
+            t_start = time.monotonic()
+            sim = _start(sim_args, os.path.join(logdir, 'watchdog_sim.log'))
+            if not _wait(lambda: len(probe.snapshot()[0]) > n_fb + 50, 30):
+                raise RuntimeError('no feedback from the sim (see watchdog_sim.log)')
+            t_feedback = time.monotonic() - t_start
+            time.sleep(1.5)              # a new process stalls while it warms up and discovers
+            # clear the previous kill's fault (the first time: nothing to clear)
+            ok, msg, attempts = False, '', 0
+            while time.monotonic() - t_start < 30:
+                st = probe.snapshot()[2]
+                if st and st[-1][1] not in (PHASE_FAULT, PHASE_DISABLED):
+                    ok = True
+                    break
+                attempts += 1
+                ok, msg = probe.clear_fault()
+                if ok:
+                    break
+                time.sleep(0.05)
+            if not ok:
+                raise RuntimeError(f'the driver did not recover: {msg}')
+            n_st = len(probe.snapshot()[2])
+            time.sleep(1.0)
+            if any(p == PHASE_FAULT for _, p, _ in probe.snapshot()[2][n_st + 20:]):
+                spurious += 1               # a stall > feedback_timeout before the kill
+                _stop(sim)
+                sim = None
+                continue
+            n_eff, n_st = len(probe.snapshot()[1]), len(probe.snapshot()[2])
+            os.killpg(sim.pid, signal.SIGKILL)
+            sim.wait(5)
+            t_kill = time.time()
+            sim = None
+            if not _wait(lambda: any(p == PHASE_FAULT for _, p, _ in probe.snapshot()[2][-50:]), 10):
+                raise RuntimeError('no FAULT within 10 s of the kill')
+            time.sleep(0.05)
+            fb, eff, st = probe.snapshot()
+            last_fb = fb[-1][0]
+            failsafe = next((e for e in eff[n_eff:] if e[0] > last_fb and not e[1]), None)
+            if failsafe is None:
+                raise RuntimeError('FAULT without a fail-safe effort')
+            fault = next(x[2] for x in st[n_st:] if x[1] == PHASE_FAULT)
+            m = re.search(r'no feedback for ([0-9.]+) ms', fault)
+            if not m:
+                raise RuntimeError(f'unexpected fault after the kill: {fault}')
+            ok_effort = failsafe[2] and failsafe[3] == 0.0 and failsafe[4] == 0.0
+            around = [s[0] for s in st if t_kill - 0.2 <= s[0] <= failsafe[0] + 0.05]
+            stall = max((b - a for a, b in zip(around, around[1:])), default=float('nan'))
+            row = {'reaction_s': failsafe[0] - last_fb, 'stall_s': stall,
+                   'silence_s': float(m.group(1)) * 1e-3,
+                   'first_feedback_s': t_feedback, 'clear_attempts': attempts,
+                   'failsafe_ok': ok_effort,
+                   'kill_after_last_feedback_s': t_kill - last_fb}
+            rows.append(row)
+            if verbose:
+                print(f'[watchdog] kill {i + 1}/{kills}: reaction {1e3 * row["reaction_s"]:.1f} ms'
+                      f' (driver: fault after {1e3 * row["silence_s"]:.1f} ms of silence)'
+                      f' (kill {1e3 * row["kill_after_last_feedback_s"]:.1f} ms after the last '
+                      f'feedback), longest state gap {1e3 * stall:.1f} ms (new sim: feedback after '
+                      f'{t_feedback:.2f} s, cleared in {attempts} attempt(s))', flush=True)
+    finally:
+        _stop(sim)
+        probe.close()
+        _stop(drv)
+    if not rows:
+        raise RuntimeError(f'no kill measured ({spurious} spurious faults)')
+    reaction = sorted(r['reaction_s'] for r in rows)
+    within = sum(1 for x in reaction if x <= feedback_timeout + 0.005)
+    return {'kills': len(rows), 'feedback_timeout_s': feedback_timeout,
+            'reaction_p50_s': statistics.median(reaction), 'reaction_max_s': reaction[-1],
+            'reaction_min_s': reaction[0],
+            'within_goal': within,
+            'silence_p50_s': statistics.median(r['silence_s'] for r in rows),
+            'silence_max_s': max(r['silence_s'] for r in rows), 'stall_max_s': max(r['stall_s'] for r in rows),
+            'first_feedback_p50_s': statistics.median(r['first_feedback_s'] for r in rows),
+            'clear_attempts_max': max(r['clear_attempts'] for r in rows),
+            'failsafe_ok': all(r['failsafe_ok'] for r in rows),
+            'spurious_faults_before_kill': spurious, 'rows': rows}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m dsdm_sim_node.bench.watchdog',
+                                 description=__doc__.split('\n\n')[0])
+    ap.add_argument('--kills', type=int, default=10, help='sim kills to measure (default 10)')
+    ap.add_argument('--feedback-timeout', type=float, default=0.01,
+                    help="the driver's driver.feedback_timeout [s] (default 0.01)")
+    ap.add_argument('--logdir', default='.', help='where the node logs go')
+    a = ap.parse_args(argv)
+    if a.kills < 1 or not 0.001 <= a.feedback_timeout <= 10.0:
+        ap.error('--kills >= 1 and 0.001 <= --feedback-timeout <= 10 s')
+    try:
+        r = run_watchdog(a.kills, a.feedback_timeout, a.logdir)
+    except (RuntimeError, OSError, subprocess.SubprocessError) as e:
+        print(f'[watchdog] FAILED: {e}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    print(json.dumps({k: v for k, v in r.items() if k != 'rows'}))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
