@@ -244,7 +244,7 @@ def test_sigint_stops_a_looping_replay_cleanly(procs, tmp_path):
 
 # ---- replay of a recorded command stream into the driver + sim in lockstep -------------------
 
-T0 = 0.8          # [s sim] idle start (tau_d = 0): time for the command source to find /clock
+T0 = 0.8          # [s sim] idle start (tau_d = 0)
 SPAN = 0.45       # [s sim] the experiment: HS push into the stiff object, contact, down-shift
 STATE_CLOCK_FIELDS = ('compute_time', 'cycle_period')   # wall-clock self-measurement
 NOISE = ['-p', 'sim.encoder_noise_ticks:=1']
@@ -284,8 +284,11 @@ def _lockstep_run(procs, ns, bag, source):
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+    # --wait-for /clock=2: the driver and the source follow /clock; a source that has not yet
+    # discovered the new sim would miss the whole 0.35 s (wall) run
     sim = procs.start([executable('dsdm_sim_node', 'node'), '--duration', f'{T0 + SPAN:.3f}',
-                       '--ros-args', '-r', f'__ns:={ns}', *sim_params], name='sim')
+                       '--wait-for', '/clock=2', '--ros-args', '-r', f'__ns:={ns}', *sim_params],
+                      name='sim')
     sim.wait(120)
     assert sim.returncode == 0, procs.log(sim)
     time.sleep(0.5)
@@ -321,12 +324,13 @@ def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, 
     sched.write_text(f'- {{t: 0.0, torque: 0.0, mode: 1}}\n- {{t: {T0}, torque: 0.02, mode: 1}}\n')
     _lockstep_run(procs, a, tmp_path / 'run1',
                   [_sys.executable, '-m', 'dsdm_sim_node.commander_node', '--schedule',
-                   str(sched), '--wait-subscribers', '2', '--ros-args', '-r', f'__ns:={a}',
+                   str(sched), '--wait-subscribers', '2', '--lead', '2.0', '--ros-args', '-r',
+                   f'__ns:={a}',
                    '-p', 'use_sim_time:=true'])
     out = _lockstep_run(procs, b, tmp_path / 'run2',
                         [executable('dsdm_driver', 'replay'), str(tmp_path / 'run1'),
                          '--topics', f'{a}/dsdm/command', '--remap',
-                         f'{a}/dsdm/command:={b}/dsdm/command', '--follow-clock',
+                         f'{a}/dsdm/command:={b}/dsdm/command', '--follow-clock', '2.0',
                          '--wait-for-subscribers', '30'])
     assert 'following /clock' in out, out
     s1, s2 = _states(tmp_path / 'run1', f'{a}/dsdm/state'), \

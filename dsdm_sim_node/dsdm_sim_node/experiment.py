@@ -36,6 +36,10 @@ from dsdm_driver.params import ParameterError, SPEC_BY_NAME, validate_value
 from .scenario import ScenarioError, list_scenarios, load_scenario
 
 RECORDED = ('dsdm/command', 'dsdm/state', 'dsdm/hw/feedback', 'dsdm/hw/effort', 'dsdm/sim/truth')
+# [s wall] the driver's feedback_wall_timeout in lockstep runs: longer than the sim's flush at the
+# end and than the recorder's stop, shorter than the run's own timeout
+LOCKSTEP_WALL_TIMEOUT_S = 30.0
+LOCKSTEP_COMMAND_LEAD_S = 1.0   # [s sim] commander --lead in lockstep runs
 
 
 class ExperimentError(RuntimeError):
@@ -204,9 +208,20 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
             drv_args += param(k if k.startswith('driver.') else f'driver.{k}', v)
         if not realtime:
             drv_args += param('use_sim_time', True)
+            if 'driver.feedback_wall_timeout' not in overrides and \
+                    'feedback_wall_timeout' not in overrides:
+                # the lockstep sim ends the run and then flushes (seconds, under load): the
+                # driver's wall-clock watchdog would fault meanwhile and the bag would end in a
+                # FAULT that is not part of the experiment (gaps in sim time are still checked)
+                drv_args += param('driver.feedback_wall_timeout', LOCKSTEP_WALL_TIMEOUT_S)
         driver = group.start('driver', drv_args)
         cmd_args = [_exe('dsdm_sim_node', 'commander'), '--schedule', sched_file,
-                    '--duration', f'{duration:.6f}', '--wait-subscribers', '2', *ros_ns]
+                    '--duration', f'{duration:.6f}', '--wait-subscribers', '2']
+        if not realtime:
+            # lockstep runs ~3x faster than wall time: 1 s sim of lead (~0.3 s wall) keeps every
+            # command ahead of the clock even when the commander is descheduled for a while
+            cmd_args += ['--lead', f'{LOCKSTEP_COMMAND_LEAD_S:g}']
+        cmd_args += ros_ns
         if not realtime:
             cmd_args += param('use_sim_time', True)
         commander = group.start('commander', cmd_args)
@@ -219,7 +234,9 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         sim_args = [_exe('dsdm_sim_node', 'node'), '--duration', f'{duration:.6f}',
                     '--wait-for', 'dsdm/hw/feedback=2', '--wait-for', 'dsdm/sim/truth=1',
                     '--wait-for', 'dsdm/hw/effort=2', '--wait-for', 'dsdm/state=1',
-                    '--wait-for', 'dsdm/command=2', *ros_ns,
+                    '--wait-for', 'dsdm/command=2',
+                    # the driver and the commander follow /clock (lockstep): both must hear it
+                    *([] if realtime else ['--wait-for', '/clock=2']), *ros_ns,
                     *param('sim.scenario', scenario.path or scenario.name),
                     *param('sim.pacing', 'realtime' if realtime else 'lockstep')]
         progress(f'  {scenario.name}: {scenario.description} '
