@@ -49,7 +49,17 @@ def _nan(x):
     return math.nan if x is None else x
 
 
-def contact_table(name, res, seed_text, r2, torque):
+def expected_contact_torque(scenario, r2):
+    """(value [N*m], label) of the static contact torque after the shift: R2*tau_d against a
+    fixed or compliant obstacle; the kinetic friction when HF pushes a heavy object along."""
+    tau = r2 * scenario.command['torque']
+    env = scenario.environment
+    if env.get('type') == 'heavy_object' and tau > env['static_friction']:
+        return env['kinetic_friction'], 'kinetic friction, pushed'
+    return tau, '= R2*tau_d'
+
+
+def contact_table(name, res, seed_text, expected):
     lines = [f'== {name} ==  ({seed_text})']
     if not res.ok:
         return lines + [f'   FAILED: {res.error}']
@@ -57,16 +67,16 @@ def contact_table(name, res, seed_text, r2, torque):
     if e is None:
         return lines + ['   no completed down-shift in the bag']
     f = res.figures
-    expect = r2 * torque
     lines += [
         '   contact -> HF engaged [ms]  sync [ms]  brake engaged [ms]  |w1| at lock [rad/s]  '
-        'contact torque after [N*m] (R2*tau_d)',
+        'contact torque after [N*m] (expected)',
         f'   {_ms(_nan(e["contact_to_hf"])):>26}  {_ms(_nan(e["sync_duration"])):>9}  '
         f'{_ms(_nan(e["engage_duration"])):>18}  {_num(_nan(e["m1_speed_at_engagement"])):>20}  '
-        f'{_num(_nan(f.get("contact_torque_after_shift"))):>14} ({expect:.2f})',
+        f'{_num(_nan(f.get("contact_torque_after_shift"))):>14} ({expected[0]:.2f} '
+        f'{expected[1]})',
     ]
     disp = _nan(f.get('object_displacement'))
-    if math.isfinite(disp):
+    if math.isfinite(disp) and abs(disp) > 1e-6:
         lines.append(f'   object pushed by {disp:.3f} rad after the shift')
     lines.append(f'   bag: {res.bag}   plots: {os.path.join(res.out_dir, "report")}')
     return lines
@@ -94,9 +104,9 @@ def main(argv=None) -> int:
             continue
         res = run_experiment(name, os.path.join(args.out, name), realtime=args.realtime)
         ok &= res.ok
-        torque = load_scenario(name).command['torque']
+        expected = expected_contact_torque(load_scenario(name), plant.r2)
         print(f'     done in {res.wall_time:.1f} s' + ('' if res.ok else f': {res.error}'))
-        tables.append(contact_table(name, res, seed_text, plant.r2, torque))
+        tables.append(contact_table(name, res, seed_text, expected))
     if want('constant_speed_shift'):
         rows = []
         for tag, prep in (('prep_off', False), ('prep_on', True)):
