@@ -91,6 +91,6 @@ if [ ! -f "$STAMP_BUILD" ] || [ "$(cat "$STAMP_BUILD")" != "$src_sha" ]; then
     [ -x "$exe" ] || { printf 'missing %s after colcon build\n' "$exe" >>"$log"; fail "colcon build (executables)" "$log"; }
   done
   echo "$src_sha" >"$STAMP_BUILD"
-  say "built: $(ls install | grep -v '\.' | tr '\n' ' ')"
+  say "built: $(ls install | grep -v -e '\.' -e '^COLCON_IGNORE$' | tr '\n' ' ')"
 fi
 say "ready"
