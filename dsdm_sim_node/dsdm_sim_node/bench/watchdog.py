@@ -148,6 +148,8 @@ PHASE_DISABLED = 0
 
 def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = '.',
                  verbose: bool = True) -> dict:
+    os.makedirs(logdir, exist_ok=True)
+    os.makedirs(logdir, exist_ok=True)
     ns = f'/bench_wd_{os.getpid()}'
     ros = ['--ros-args', '-r', f'__ns:={ns}']
     sim_args = [_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
