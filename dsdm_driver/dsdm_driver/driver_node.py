@@ -41,6 +41,7 @@ import threading
 import time
 
 import rclpy
+from rclpy.serialization import serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
@@ -58,7 +59,8 @@ from .controller import (COMMAND_MAX_LEAD, FEEDBACK_DUPLICATE, FEEDBACK_REJECTED
                          PHASE_DISABLED, PHASE_FAULT, PHASE_NAMES, ShiftController)
 from .pacing import DeadlineLoop, LoopStats
 from .qos import COMMAND_QOS, HW_QOS, STATE_QOS
-from .ros_io import PolledCallbackGroup, Waiter, take_all, take_latest
+from .ros_io import (OutputSender, PolledCallbackGroup, Waiter, name_os_thread, take_all,
+                     take_latest)
 from .ros_params import RuntimeValidator, declare_section_parameters
 
 SECTIONS = ('plant', 'driver')
@@ -126,6 +128,7 @@ class DriverNode(LifecycleNode):
         self._cmd_sub = self.create_subscription(Command, 'dsdm/command', lambda m: None,
                                                  COMMAND_QOS, callback_group=self._polled)
         self._effort_pub = None
+        self._output_tx = None
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/clear_fault', self._on_clear_fault)
 
@@ -205,6 +208,10 @@ class DriverNode(LifecycleNode):
         self._overruns = 0
         self._running = True
         target = self._run_realtime if drv.pacing == 'realtime' else self._run_feedback
+        # realtime: the messages go out from their own thread, so a dead peer's DDS port cannot
+        # stall the loop (ros_io.OutputSender); lockstep: in line (the sim waits for them)
+        self._output_tx = OutputSender(self._effort_pub, on_slow=self._on_slow_publish) \
+            if drv.pacing == 'realtime' else None
         self._thread = threading.Thread(target=self._loop_guarded, args=(target,),
                                         name='dsdm_control', daemon=True)
         self._thread.start()
@@ -263,6 +270,20 @@ class DriverNode(LifecycleNode):
                 except Exception:  # noqa: BLE001 - shutting down anyway
                     pass
 
+    def _sent_counts(self) -> tuple[int, int]:
+        """(efforts, states) really published so far, the sender thread's included."""
+        tx = self._output_tx
+        if tx is None:
+            return self.sent_effort, self.sent_state
+        return (self.sent_effort + tx.sent.get(self._effort_pub, 0),
+                self.sent_state + tx.sent.get(self._state_pub, 0))
+
+    def _on_slow_publish(self, topic: str, seconds: float) -> None:
+        # an event (a dead peer's port), not per cycle: the loop itself kept running
+        self.get_logger().warn(
+            f'{topic}: one publish blocked in DDS for {1e3 * seconds:.0f} ms (a peer that died '
+            f'holding a shared-memory port?); the control loop was not held up')
+
     def _publish_failsafe(self) -> None:
         self._effort_pub.publish(cv.pack_failsafe_effort(self._last_seq, self._ros_now_ns()))
         self.sent_effort += 1
@@ -276,6 +297,11 @@ class DriverNode(LifecycleNode):
                 self._guard.trigger()
             self._thread.join(2.0)
             self._thread = None
+        if self._output_tx is not None:
+            if not self._output_tx.stop():
+                self.get_logger().warn('a publish is still blocked in DDS at shutdown')
+            self.sent_effort, self.sent_state = self._sent_counts()
+            self._output_tx = None
         if self._pubs:
             self._publish_failsafe()
         self._flush([self._effort_pub] if self._pubs else [])
@@ -330,7 +356,7 @@ class DriverNode(LifecycleNode):
         return time.time_ns()
 
     def _loop_guarded(self, target) -> None:
-        _name_os_thread(b'dsdm_control')     # visible in top -H, /proc/<pid>/task/*/comm
+        name_os_thread(b'dsdm_control')     # visible in top -H, /proc/<pid>/task/*/comm
         try:
             target()
         except Exception as e:  # noqa: BLE001 - never die silently with torque on
@@ -380,20 +406,30 @@ class DriverNode(LifecycleNode):
 
     def _publish_cycle(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
                        compute: float) -> None:
-        """Effort (stamped with the time it was computed), then State (stamped with the sample
-        time of the feedback it answers), then joint_states every N cycles."""
+        """Effort (stamped with the time it was computed; realtime: handed to the sender thread),
+        then State (stamped with the sample time of the feedback it answers), then joint_states
+        every N cycles."""
         eb = cv.pack_effort(out, effort_stamp_ns)
-        self._effort_pub.publish(eb)
-        self.sent_effort += 1
+        sb = cv.pack_state(out, state_stamp_ns, period, compute, self._overruns)
         self._effort_bytes = eb
         self._last_seq = out.sequence
-        self._state_pub.publish(cv.pack_state(out, state_stamp_ns, period, compute,
-                                              self._overruns))
-        self.sent_state += 1
         self._cycles += 1
-        if self._cycles % self._joint_every == 0:
+        joint = self._cycles % self._joint_every == 0
+        if joint:
             cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
-            self._joint_pub.publish(self._joint_msg)
+        tx = self._output_tx
+        if tx is not None:
+            others = [(self._state_pub, sb)]
+            if joint:   # serialized here: the message object is reused next time
+                others.append((self._joint_pub, serialize_message(self._joint_msg)))
+            tx.submit(eb, others)
+        else:
+            self._effort_pub.publish(eb)
+            self._state_pub.publish(sb)
+            self.sent_effort += 1
+            self.sent_state += 1
+            if joint:
+                self._joint_pub.publish(self._joint_msg)
         if not out.enable:
             self._failsafe_event.set()
         if out.faults != self._faults_logged:         # an event, logged once
@@ -618,8 +654,13 @@ class DriverNode(LifecycleNode):
             'estimator_resets': o.estimator_resets,
             'illegal_transitions': o.illegal_transitions,
             'torque_residual': o.torque_residual,
-            'sent_effort': self.sent_effort, 'sent_state': self.sent_state,
         })
+        v['sent_effort'], v['sent_state'] = self._sent_counts()
+        tx = self._output_tx
+        if tx is not None:     # realtime: the sender thread (efforts replaced, messages dropped)
+            v.update({'output_tx_replaced_efforts': tx.replaced,
+                      'output_tx_dropped': tx.dropped,
+                      'output_tx_max_publish': tx.max_publish_s})
         for k, c in cur.items():
             v['new_' + k] = c - prev.get(k, 0)
         self._diag_prev = cur
@@ -636,14 +677,6 @@ class DriverNode(LifecycleNode):
 
 
 # ------------------------------------------------------------------------------------------------
-def _name_os_thread(name: bytes) -> None:
-    try:
-        import ctypes
-        ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name[:15]), 0, 0, 0)   # PR_SET_NAME
-    except (OSError, AttributeError):
-        pass
-
-
 def _usage() -> str:
     lines = ['parameters (plant.* and driver.* from the file named by params_file; any of them '
              'can be overridden with -p name:=value):',

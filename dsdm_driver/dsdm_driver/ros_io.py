@@ -8,6 +8,8 @@ through a normal executor in another thread.
 """
 from __future__ import annotations
 
+import ctypes
+
 from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
@@ -79,3 +81,155 @@ class Waiter:
             ws.add_guard_condition(self._guard.handle)
         ws.wait(timeout_ns)
         return bool(ws.get_ready_entities('subscription'))
+
+
+
+def name_os_thread(name: bytes) -> None:
+    """Name the calling OS thread (top -H, /proc/<pid>/task/*/comm; 15 bytes at most)."""
+    try:
+        ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name[:15]), 0, 0, 0)   # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
+class _SerializedMessage(ctypes.Structure):
+    """rcl_serialized_message_t (rcutils_uint8_array_t): buffer, length, capacity, allocator
+    (rcutils_allocator_t: allocate, deallocate, reallocate, zero_allocate, state)."""
+    _fields_ = [('buffer', ctypes.c_void_p), ('buffer_length', ctypes.c_size_t),
+                ('buffer_capacity', ctypes.c_size_t), ('allocator', ctypes.c_void_p * 5)]
+
+
+def _make_gil_free_publish():
+    """rcl_publish_serialized_message through ctypes, which releases the GIL for the call.
+
+    rclpy's Publisher.publish holds the GIL while the middleware sends, so a publish blocked
+    in DDS (see OutputSender) stops every Python thread of the process, the control loop too.
+    Called through ctypes, only the calling thread waits. Returns publish(pub, data) -> bool
+    (False: not published, use pub.publish), or None where librcl cannot be found."""
+    path = None
+    try:
+        with open('/proc/self/maps') as maps:
+            for line in maps:
+                if line.rstrip().endswith('/librcl.so'):
+                    path = line.split()[-1]
+                    break
+        rcl = ctypes.CDLL(path or 'librcl.so')
+        fn = rcl.rcl_publish_serialized_message
+        reset = rcl.rcutils_reset_error if hasattr(rcl, 'rcutils_reset_error') else None
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(_SerializedMessage), ctypes.c_void_p]
+    fn.restype = ctypes.c_int32
+    msg = _SerializedMessage()           # one per sender thread (only that thread calls this)
+
+    def publish(pub, data) -> bool:
+        if not isinstance(data, bytes):
+            return False
+        msg.buffer = ctypes.cast(ctypes.c_char_p(data), ctypes.c_void_p)
+        msg.buffer_length = msg.buffer_capacity = len(data)
+        if fn(pub.handle.pointer, ctypes.byref(msg), None) != 0:
+            if reset is not None:
+                reset()
+            return False
+        return True
+    return publish
+
+
+_gil_free_publish = None
+
+
+class OutputSender:
+    """Publishes the control loop's output messages from its own thread (realtime pacing).
+
+    Why: rmw_fastrtps always adds Fast DDS's shared-memory transport under
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST. A process SIGKILLed while it holds a port's
+    interprocess mutex (its own port, or the port of a reader it was writing to) leaves that
+    mutex locked, and every synchronous publish to that port then blocks for 333 ms to 1 s
+    (Fast DDS's health check / lock timeout) until the port is dropped. Seen here as
+    whole-second stalls of the 1 kHz loop in ~1 of 20 SIGKILLs of the drive bridge (py-spy: the
+    control thread in SharedMemManager::Port::try_push -> interprocess_mutex::lock, on the
+    effort and on the state publisher). rclpy's publish holds the GIL meanwhile, so a second
+    Python thread alone does not help: this one publishes through ctypes (the GIL released,
+    `_make_gil_free_publish`). The loop, its watchdog and its fail-safe decision keep their
+    timing; only the messages wait.
+
+    The effort is latest-wins (a drive wants the newest, a replaced one is counted in
+    `replaced`); the other messages (State, JointState, as serialized bytes) are kept in order
+    in a bounded queue (`dropped` counts the oldest ones pushed out when it is full). The
+    effort of a cycle goes out before that cycle's state.
+    """
+
+    SLOW_PUBLISH_S = 0.1   # a publish this long is reported through on_slow(seconds)
+
+    def __init__(self, effort_publisher, max_queued: int = 2000, name: str = 'dsdm_output_tx',
+                 on_slow=None):
+        import collections
+        import threading
+        self._effort_pub = effort_publisher
+        self._on_slow = on_slow
+        self._cv = threading.Condition(threading.Lock())
+        self._effort = None
+        self._queue = collections.deque()
+        self._max_queued = max_queued
+        self._run = True
+        self.sent = {}               # publisher -> messages it really published
+        self.replaced = 0            # efforts overwritten before they were sent
+        self.dropped = 0             # queued messages dropped because the queue was full
+        self.max_publish_s = 0.0     # longest single publish call [s]
+        global _gil_free_publish
+        if _gil_free_publish is None:
+            _gil_free_publish = _make_gil_free_publish()
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+        self._thread.start()
+
+    def submit(self, effort, others=()) -> None:
+        """effort: serialized ActuatorEffort (or None); others: (publisher, data) pairs."""
+        with self._cv:
+            if effort is not None:
+                if self._effort is not None:
+                    self.replaced += 1
+                self._effort = effort
+            q = self._queue
+            for item in others:
+                if len(q) >= self._max_queued:
+                    q.popleft()
+                    self.dropped += 1
+                q.append(item)
+            self._cv.notify()
+
+    def _publish(self, pub, data) -> None:
+        import time
+        t0 = time.monotonic()
+        if _gil_free_publish is None or not hasattr(pub, 'handle') or \
+                not _gil_free_publish(pub, data):
+            pub.publish(data)
+        dt = time.monotonic() - t0
+        self.sent[pub] = self.sent.get(pub, 0) + 1
+        if dt > self.max_publish_s:
+            self.max_publish_s = dt
+        if dt > self.SLOW_PUBLISH_S and self._on_slow is not None:
+            self._on_slow(pub.topic_name, dt)
+
+    def _loop(self) -> None:
+        name_os_thread(self._thread.name.encode())
+        cv, q = self._cv, self._queue
+        while True:
+            with cv:
+                while self._effort is None and not q and self._run:
+                    cv.wait()
+                effort, self._effort = self._effort, None
+                item = q.popleft() if q else None
+            if effort is None and item is None:
+                return                      # stopped and drained
+            if effort is not None:
+                self._publish(self._effort_pub, effort)
+            if item is not None:
+                self._publish(*item)
+
+    def stop(self, timeout: float = 2.0) -> bool:
+        """Send what is pending, then end the thread; False if a publish is still blocked."""
+        with self._cv:
+            self._run = False
+            self._cv.notify()
+        self._thread.join(timeout)
+        return not self._thread.is_alive()
