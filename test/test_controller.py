@@ -12,6 +12,7 @@ from dsdm_driver import controller as C
 from dsdm_driver.contact import ContactDetector, window_samples
 from dsdm_driver.model import MODE_HIGH_FORCE, MODE_HIGH_SPEED, DsdmModel, saturate_motor_torque
 from dsdm_driver.params import load_defaults
+from tools.fault_harness import random_schedule
 
 PP, DP, SP = load_defaults()
 M = DsdmModel(PP)
@@ -511,19 +512,7 @@ def test_brake_never_requested_while_m1_turns_closed_loop(scenario, seconds):
 
 
 def test_brake_invariant_under_random_commands():
-    rng = random.Random(7)
-    segs = []
-    t = 0.0
-    while t < 3.0:
-        segs.append((t, rng.uniform(-0.03, 0.03), rng.choice([HS, HF, HS])))
-        t += rng.uniform(0.005, 0.15)
-
-    def schedule(t):
-        cur = segs[0]
-        for sg in segs:
-            if sg[0] <= t:
-                cur = sg
-        return cur[1], cur[2], NAN
+    schedule = random_schedule(seed=7, seconds=3.0)
     bad = []
 
     def record(t, o, core):

@@ -20,7 +20,7 @@ import pytest
 from dsdm_driver import controller as C
 from dsdm_driver.estimator import VelocityEstimator, velocity_quantum
 from dsdm_driver.params import ParameterError, load_defaults, validate_set
-from tools.fault_harness import constant, run, scenario_schedule
+from tools.fault_harness import constant, random_schedule, run, scenario_schedule
 
 PP, DP, SP = load_defaults()
 Q = 2 * math.pi / PP.m1_encoder_ticks          # one count [rad]
@@ -155,18 +155,7 @@ def test_constant_speed_shift_without_preparation_does_not_chatter(noise):
 
 
 def test_no_false_faults_under_noise_and_random_commands():
-    rng = random.Random(7)
-    segs, t = [], 0.0
-    while t < 3.0:
-        segs.append((t, rng.uniform(-0.03, 0.03), rng.choice([1, 2, 1])))
-        t += rng.uniform(0.005, 0.15)
-
-    def schedule(t):
-        cur = segs[0]
-        for sg in segs:
-            if sg[0] <= t:
-                cur = sg
-        return cur[1], cur[2], math.nan
+    schedule = random_schedule(seed=7, seconds=3.0)
     for sim in ({'encoder_noise_ticks': 1}, {'velocity_noise': 5.0}):
         r = run('free_motion', 3.0, schedule, sim=dict(sim, seed=2))
         o = r.ctrl.out

@@ -41,12 +41,12 @@ import threading
 import time
 
 import rclpy
-from rclpy.serialization import serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.serialization import serialize_message
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
@@ -58,24 +58,12 @@ from . import params as prm
 from .controller import (COMMAND_MAX_LEAD, FEEDBACK_DUPLICATE, FEEDBACK_REJECTED,
                          PHASE_DISABLED, PHASE_FAULT, PHASE_NAMES, ShiftController)
 from .pacing import DeadlineLoop, LoopStats
-from .qos import COMMAND_QOS, HW_QOS, STATE_QOS
-from .ros_io import (OutputSender, PolledCallbackGroup, Waiter, name_os_thread, take_all,
-                     take_latest)
+from .qos import COMMAND_QOS, HW_QOS, STATE_QOS, writer_qos
+from .ros_io import (OutputSender, PolledCallbackGroup, Waiter, flush_publishers, name_os_thread,
+                     take_all, take_latest)
 from .ros_params import RuntimeValidator, declare_section_parameters
 
 SECTIONS = ('plant', 'driver')
-# Publisher histories: HW_QOS / STATE_QOS (reliable, keep-last, volatile: what the readers and
-# the interface are specified with) but 1000 samples deep. A lockstep sim waits for the driver,
-# not for recorders: a recorder that lags (4 pairs on a loaded 2-core machine: hundreds of
-# samples) would otherwise lose what a 10-deep writer history overwrote. Depth is not part of
-# QoS matching, and readers take the newest, so nothing else changes.
-_DEEP = 1000
-
-
-def _deep(qos):
-    from rclpy.qos import QoSProfile
-    return QoSProfile(history=qos.history, depth=max(qos.depth, _DEEP),
-                      reliability=qos.reliability, durability=qos.durability)
 NODE_NAME = 'dsdm_driver'
 WARN_PERIOD_S = 1.0        # throttle of the bad-input warnings
 TRANSITION_WAIT_S = 0.2    # how long a transition waits for the loop to publish the fail-safe
@@ -122,7 +110,7 @@ class DriverNode(LifecycleNode):
         self.configure_error = ''
         # the application side lives as long as the node (a commander and monitors can connect
         # before the hardware is); the hardware side is connected on configure
-        self._state_pub = self.create_publisher(State, 'dsdm/state', _deep(STATE_QOS))
+        self._state_pub = self.create_publisher(State, 'dsdm/state', writer_qos(STATE_QOS))
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._cmd_sub = self.create_subscription(Command, 'dsdm/command', lambda m: None,
@@ -189,7 +177,7 @@ class DriverNode(LifecycleNode):
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         # hardware interface (a plain publisher: the fail-safe must go out in every state)
         self._effort_pub = self.create_publisher(ActuatorEffort, 'dsdm/hw/effort',
-                                                 _deep(HW_QOS))
+                                                 writer_qos(HW_QOS))
         self._pubs = [self._effort_pub]
         self._fb_sub = self.create_subscription(ActuatorFeedback, 'dsdm/hw/feedback',
                                                 lambda m: None, HW_QOS,
@@ -256,19 +244,8 @@ class DriverNode(LifecycleNode):
             self._publish_failsafe()
 
     def _flush(self, pubs, timeout_s: float = 3.0) -> None:
-        """Wait (bounded) until every reliable reader, e.g. a lagging recorder, has
-        acknowledged what these publishers sent: destroying a publisher drops the rest."""
-        if not self.context.ok():
-            return
-        from rclpy.duration import Duration
-        deadline = time.monotonic() + timeout_s
-        for pub in pubs:
-            left = deadline - time.monotonic()
-            if pub is not None and left > 0.0:
-                try:
-                    pub.wait_for_all_acked(Duration(seconds=left))
-                except Exception:  # noqa: BLE001 - shutting down anyway
-                    pass
+        """Bounded wait for the readers' acknowledgements before a publisher goes away."""
+        flush_publishers(self.context, pubs, timeout_s)
 
     def _sent_counts(self) -> tuple[int, int]:
         """(efforts, states) really published so far, the sender thread's included."""

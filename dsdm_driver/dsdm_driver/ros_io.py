@@ -8,7 +8,10 @@ through a normal executor in another thread.
 """
 from __future__ import annotations
 
+import collections
 import ctypes
+import threading
+import time
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -82,6 +85,28 @@ class Waiter:
         ws.wait(timeout_ns)
         return bool(ws.get_ready_entities('subscription'))
 
+
+
+def flush_publishers(context, pubs, timeout_s: float) -> list[str]:
+    """Wait (bounded, `timeout_s` for all together) until every reliable reader, e.g. a
+    lagging recorder, has acknowledged what these publishers sent: destroying a publisher or
+    exiting drops the rest. Returns the topics not acknowledged in time."""
+    if not context.ok():
+        return []
+    from rclpy.duration import Duration
+    deadline = time.monotonic() + timeout_s
+    late = []
+    for pub in pubs:
+        if pub is None:
+            continue
+        left = deadline - time.monotonic()
+        try:
+            ok = left > 0.0 and pub.wait_for_all_acked(Duration(seconds=left))
+        except Exception:  # noqa: BLE001 - shutting down anyway
+            ok = False
+        if not ok:
+            late.append(pub.topic_name)
+    return late
 
 
 def name_os_thread(name: bytes) -> None:
@@ -163,8 +188,6 @@ class OutputSender:
 
     def __init__(self, effort_publisher, max_queued: int = 2000, name: str = 'dsdm_output_tx',
                  on_slow=None):
-        import collections
-        import threading
         self._effort_pub = effort_publisher
         self._on_slow = on_slow
         self._cv = threading.Condition(threading.Lock())
@@ -198,7 +221,6 @@ class OutputSender:
             self._cv.notify()
 
     def _publish(self, pub, data) -> None:
-        import time
         t0 = time.monotonic()
         if _gil_free_publish is None or not hasattr(pub, 'handle') or \
                 not _gil_free_publish(pub, data):

@@ -36,8 +36,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from dsdm_driver import params as P
 from dsdm_driver import ros_params
-from dsdm_driver.qos import HW_QOS
-from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+from dsdm_driver.qos import HW_QOS, writer_qos
+from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, flush_publishers, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
@@ -133,12 +133,9 @@ class SimNode(Node):
         self.lockstep_timeout = self.sp.lockstep_timeout
         self.add_on_set_parameters_callback(
             ros_params.RuntimeValidator(values, SECTIONS, self._on_params))
-        # HW_QOS with a 1000-sample writer history: the lockstep does not wait for recorders,
-        # a lagging one must not lose what a 10-deep history would overwrite (matching ignores
-        # depth; the driver takes the newest)
-        self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback', QoSProfile(
-            history=HW_QOS.history, depth=max(HW_QOS.depth, 1000),
-            reliability=HW_QOS.reliability, durability=HW_QOS.durability))
+        # a deep writer history: the lockstep does not wait for recorders (qos.writer_qos)
+        self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback',
+                                            writer_qos(HW_QOS))
         self.pub_truth = self.create_publisher(SimTruth, 'dsdm/sim/truth', TRUTH_QOS)
         self.publish_clock = self.sp.publish_clock and self.sp.pacing == 'lockstep'
         self.pub_clock = (self.create_publisher(Clock, '/clock', CLOCK_QOS)
@@ -192,17 +189,10 @@ class SimNode(Node):
         """Before exiting: wait (bounded) until every reliable reader (a recorder that lags
         the lockstep) has acknowledged what was published; a process that exits takes its
         unacknowledged samples with it."""
-        if not self.context.ok():
-            return
-        from rclpy.duration import Duration
-        deadline = time.monotonic() + timeout_s
-        for pub in (self.pub_fb, self.pub_truth, self.pub_clock):
-            if pub is None:
-                continue
-            left = deadline - time.monotonic()
-            if left <= 0.0 or not pub.wait_for_all_acked(Duration(seconds=left)):
-                self.get_logger().warning(f'{pub.topic_name}: not every reader acknowledged '
-                                          'the last samples before exit')
+        for topic in flush_publishers(self.context, (self.pub_fb, self.pub_truth,
+                                                     self.pub_clock), timeout_s):
+            self.get_logger().warning(f'{topic}: not every reader acknowledged the last '
+                                      'samples before exit')
 
     def request_stop(self):
         self.stop.set()

@@ -75,6 +75,25 @@ def constant(torque, mode=HS, t0=0.0, impulse=NAN):
     return lambda t: (torque, mode, impulse) if t >= t0 - 1e-12 else None
 
 
+def random_schedule(seed=7, seconds=3.0, modes=(HS, HF, HS)):
+    """Random piecewise-constant commands: torques in +-0.03 N*m, a mode drawn from `modes`,
+    segments 5-150 ms long (seeded)."""
+    import random
+    rng = random.Random(seed)
+    segs, t = [], 0.0
+    while t < seconds:
+        segs.append((t, rng.uniform(-0.03, 0.03), rng.choice(modes)))
+        t += rng.uniform(0.005, 0.15)
+
+    def schedule(t):
+        cur = segs[0]
+        for sg in segs:
+            if sg[0] <= t:
+                cur = sg
+        return cur[1], cur[2], NAN
+    return schedule
+
+
 def scenario_schedule(name):
     sc = load_scenario(name).command
 
