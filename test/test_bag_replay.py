@@ -285,9 +285,12 @@ def _lockstep_run(procs, ns, bag, source):
         node.destroy_node()
         rclpy.try_shutdown()
     # --wait-for /clock=2: the driver and the source follow /clock; a source that has not yet
-    # discovered the new sim would miss the whole 0.35 s (wall) run
+    # discovered the new sim would miss the whole 0.35 s (wall) run. dsdm/sim/truth=1: the
+    # recorder subscribes to it only once it sees the sim's publisher (once, in CI, run 1's bag
+    # lacked the truth of the contact and the two reports differed)
     sim = procs.start([executable('dsdm_sim_node', 'node'), '--duration', f'{T0 + SPAN:.3f}',
-                       '--wait-for', '/clock=2', '--ros-args', '-r', f'__ns:={ns}', *sim_params],
+                       '--wait-for', '/clock=2', '--wait-for', 'dsdm/sim/truth=1',
+                       '--ros-args', '-r', f'__ns:={ns}', *sim_params],
                       name='sim')
     sim.wait(120)
     assert sim.returncode == 0, procs.log(sim)
@@ -339,6 +342,10 @@ def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, 
     assert stamp(s1[0]) == stamp(s2[0]) == 0.0
     assert len(s1) == len(s2) == int(round((T0 + SPAN) * 1000)) + 1
     assert [stamp(x) for x in s1] == [stamp(y) for y in s2]
+    from dsdm_driver.bag.reader import open_bag
+    for run, ns in (('run1', a), ('run2', b)):   # the whole truth too (the report uses it)
+        n = sum(1 for _ in open_bag(str(tmp_path / run)).messages([f'{ns}/dsdm/sim/truth']))
+        assert n == len(s1), (run, n, len(s1))
     same = (lambda x, y: x == y or (x != x and y != y))
     diffs = {}
     for x, y in zip(s1, s2):

@@ -114,12 +114,29 @@ class Pair:
                  timeout, what='the probe, the sim and the driver to discover each other')
         assert not self._died(), self.logs()
         if schedule:
+            pr.handshake(f'{self.ns}/dsdm_driver')   # no command of the burst may be lost
             pr.play(schedule)
         if self.lockstep:
             from lifecycle_msgs.msg import Transition
             for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                 assert self.change_state(tid), self.logs()
         return self
+
+    def assert_schedule_applied(self, schedule, states) -> None:
+        """Each segment of `schedule` (within the limits) is in force in the State stamped at
+        its start: no command was lost or applied late."""
+        by_stamp = {round(_stamp(s), 6): s for s in states}
+        checked = 0
+        for t, torque, mode, _ in schedule:
+            s = by_stamp.get(round(t, 6))
+            if s is None:
+                assert t > _stamp(states[-1]), f'no State stamped {t} s'
+                continue                               # after the end of the run
+            checked += 1
+            assert (s.mode_commanded, s.torque_commanded) == (mode, pytest.approx(torque)), (
+                f'the command for t = {t} s ({torque} N*m, mode {mode}) is not in force at t: '
+                f'mode {s.mode_commanded}, {s.torque_commanded} N*m')
+        assert checked, 'no segment start within the run'
 
     def change_state(self, transition_id) -> bool:
         from lifecycle_msgs.msg import Transition
@@ -277,10 +294,11 @@ EXPERIMENTS = {
 @pytest.mark.parametrize('scenario', list(EXPERIMENTS))
 def test_contact_experiment_downshifts(pair_factory, scenario, record_property):
     span, max_shift, static = EXPERIMENTS[scenario]
-    pair = pair_factory(scenario, duration=T0 + span).start(
-        constant(TAU_D, HS, T0, T0 + span))
+    schedule = constant(TAU_D, HS, T0, T0 + span)
+    pair = pair_factory(scenario, duration=T0 + span).start(schedule)
     pair.wait_sim_done()
     pr = pair.probe
+    pair.assert_schedule_applied(schedule[:1], pr.messages('state'))
     states, truth = pr.messages('state'), pr.messages('truth')
     assert truth and _stamp(truth[0]) < T0 - 0.1, 'truth recording started too late'
     # the run is the deterministic experiment: at rest in HS when tau_d starts, at T0
@@ -356,11 +374,13 @@ def test_constant_speed_downshift_prep_on_vs_off(pair_factory, record_property):
     t_shift = T0 + 0.6
     results = {}
     for prep in (True, False):
+        schedule = _constant_speed_schedule(t_shift)
         pair = pair_factory('free_motion', duration=t_shift + 0.3, driver_params=(
             f'driver.preparation_enabled:={"true" if prep else "false"}',
-            'driver.auto_downshift_on_contact:=false')).start(_constant_speed_schedule(t_shift))
+            'driver.auto_downshift_on_contact:=false')).start(schedule)
         pair.wait_sim_done()
         states = pair.probe.messages('state')
+        pair.assert_schedule_applied(schedule, states)
         at = next(s for s in states if _stamp(s) >= t_shift)
         assert at.phase in (PHASE_SYNC, PHASE_ENGAGING), at
         before = next(s for s in states if _stamp(s) >= t_shift - 0.001)

@@ -63,6 +63,7 @@ def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tm
         # and applies each at its stamp, however fast the lockstep then runs
         wait_for(lambda: probe.cmd_pub.get_subscription_count() >= 2, 60,
                  what="j0's driver and the recorder on dsdm/command")
+        probe.handshake(f'{nss[0]}/dsdm_driver')
         probe.play([(0.1, 0.004, 1, math.nan), (0.4, 0.0, 1, math.nan),
                     (DURATION, 0.0, 1, math.nan)], lead=10.0, resend=0.004)
         wait_for(lambda: len(probe.sent) >= int(round((DURATION - 0.1) / 0.004)), 30,

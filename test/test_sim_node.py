@@ -1,6 +1,7 @@
 """The sim node (issue 3) as a real process over DDS: lockstep with a minimal responder is
 bit-identical run to run, the effort watchdog, NaN efforts, realtime pacing, --help, and clean
-errors for bad parameters. Plus the struct-packed CDR against rclpy's serializer."""
+errors for bad parameters. Plus the struct-packed CDR against rclpy's serializer, and the
+commander's argument errors and start-up settle."""
 import math
 import os
 import subprocess
@@ -273,3 +274,47 @@ def test_runtime_parameter_changes_are_validated(procs, ros_node, namespace):
     values = [v.double_value for v in fut.result().values]
     assert values == [0.05, 23.0]
     assert procs.stop(sim) == 0
+
+
+# ---- the commander -------------------------------------------------------------------------
+@pytest.mark.parametrize('args,needle', [
+    (['--constant', '0.01', '1', '--settle', '-1'], '--settle'),
+    (['--constant', '0.01', '1', '--lead', '11'], '--lead'),
+    (['--constant', '0.01', '7'], 'mode'),
+    (['--schedule', '/nonexistent/schedule.yaml'], '/nonexistent/schedule.yaml'),
+])
+def test_commander_bad_arguments_exit_2_with_one_line(args, needle, namespace):
+    r = subprocess.run([executable('dsdm_sim_node', 'commander'), *args, '--ros-args', '-r',
+                        f'__ns:={namespace}'], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = r.stderr.strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and 'Traceback' not in r.stderr, r.stderr
+
+
+@pytest.mark.integration
+def test_commander_settles_after_matching_then_streams(procs, ros_node, namespace):
+    """The commander's first command comes --settle seconds after its subscriber matched (the
+    other side of discovery may lag; a volatile reader drops what it gets before), then the
+    grid follows."""
+    from dsdm_driver.qos import COMMAND_QOS
+    from dsdm_msgs.msg import Command
+    arrivals = []
+    sub = ros_node.create_subscription(Command, f'{namespace}/dsdm/command',
+                                       lambda m: arrivals.append((time.monotonic(), m)),
+                                       COMMAND_QOS)
+    try:
+        procs.start([executable('dsdm_sim_node', 'commander'), '--constant', '0.01', '1',
+                     '--settle', '1.0', '--resend-period', '0.05', '--ros-args', '-r',
+                     f'__ns:={namespace}'], name='commander')
+        import rclpy
+        t_matched = None
+        deadline = time.monotonic() + 60.0
+        while len(arrivals) < 10 and time.monotonic() < deadline:
+            rclpy.spin_once(ros_node, timeout_sec=0.005)
+            if t_matched is None and sub.get_publisher_count() > 0:
+                t_matched = time.monotonic()
+        assert t_matched is not None and len(arrivals) >= 10, arrivals
+        assert arrivals[0][0] - t_matched >= 0.9, arrivals[0][0] - t_matched
+        assert all(m.torque == 0.01 and m.mode == Command.MODE_HIGH_SPEED for _, m in arrivals)
+    finally:
+        ros_node.destroy_subscription(sub)

@@ -215,6 +215,22 @@ class Probe:
             self.node.destroy_client(cli)
             del rclpy
 
+    def handshake(self, driver_node: str, timeout: float = 30.0) -> None:
+        """Return once the driver `driver_node` (fully qualified name) is sure to receive what
+        cmd_pub publishes from now on.
+
+        cmd_pub.get_subscription_count() > 0 says only that our writer matched the driver's
+        reader. With Fast DDS a VOLATILE reader that has not yet matched our writer drops the
+        DATA, and on the first heartbeat after matching treats everything written before as
+        history it does not want: the first commands of a burst published in that window are
+        lost for good (seen once in CI: the T0 command of a lockstep run, so the run accelerated
+        20 ms late). A service answered by the driver proves it processed the discovery data of
+        our service client, which our participant announced after cmd_pub on the same reliable,
+        ordered discovery channel, so the driver's command reader matched cmd_pub before.
+        The lifecycle ~/get_state service answers in every lifecycle state."""
+        from lifecycle_msgs.srv import GetState
+        self.call(GetState, f'{driver_node}/get_state', GetState.Request(), timeout)
+
     def close(self) -> None:
         self._running = False
         self._guard.trigger()
@@ -363,6 +379,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             if drv.poll() is not None or sim.poll() is not None:
                 raise RuntimeError('a node exited at start-up (see logs in ' + log_dir + ')')
             time.sleep(0.05)
+        probe.handshake(f'{ns}/dsdm_driver')
         time.sleep(1.0)   # let discovery settle
         # HIGH_FORCE: the effort's m2_torque is tau_d itself, which identifies each command
         # each command stamped when sent, with a torque value of its own

@@ -87,9 +87,12 @@ class Schedule:
 
 class CommanderNode(Node):
     def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float,
-                 wait_subscribers: int = 1):
+                 wait_subscribers: int = 1, settle: float = 0.5):
         super().__init__('commander')
         self.wait_subscribers = wait_subscribers
+        self.settle_ns = int(settle * 1e9)
+        self.matched_ns = None        # [ns steady] when wait_subscribers were first matched
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         # Schedule times are relative to the start: sim time starts at 0; on wall time the
         # schedule starts at the first publication.
         self.sim_time = self.get_parameter('use_sim_time').value
@@ -105,12 +108,20 @@ class CommanderNode(Node):
         self.msg = Command()
         # Ticks on the steady clock (a sim-time timer would not fire before the first /clock);
         # what is published is decided on ROS time (sim time with use_sim_time).
-        self.timer = self.create_timer(0.005, self._tick,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.timer = self.create_timer(0.005, self._tick, clock=self.steady)
 
     def _tick(self):
         if self.pub.get_subscription_count() < self.wait_subscribers:
             return  # not everyone listens yet: publishing would be lost (volatile QoS)
+        if self.published_until < 0.0:
+            # Our writer has matched the readers, but a reader may not yet have matched our
+            # writer (discovery runs both ways): Fast DDS drops what a VOLATILE reader gets in
+            # that window for good. Give the other side `settle` seconds to catch up.
+            t_ns = self.steady.now().nanoseconds
+            if self.matched_ns is None:
+                self.matched_ns = t_ns
+            if t_ns - self.matched_ns < self.settle_ns:
+                return
         now_abs = self.get_clock().now().nanoseconds * 1e-9
         if self.base != self.base:
             self.base = now_abs
@@ -163,6 +174,10 @@ def _parser():
                    help='stop after this time of the schedule [s] (0 = never)')
     p.add_argument('--wait-subscribers', type=int, default=1, metavar='N',
                    help='start once dsdm/command has N subscribers (default 1)')
+    p.add_argument('--settle', type=float, default=0.5, metavar='SECONDS',
+                   help='then wait this long (steady clock) before the first command, so '
+                        'that every subscriber has matched the commander too: what a '
+                        'volatile subscriber receives before that is lost (default 0.5)')
     return p
 
 
@@ -181,12 +196,14 @@ def main(argv=None):
         schedule = Schedule(segments)
         if not (0.0 < args.resend_period <= 1.0) or not (0.0 <= args.lead <= 10.0):
             raise ScheduleError('--resend-period must be in (0, 1] s and --lead in [0, 10] s')
+        if not (0.0 <= args.settle <= 60.0):
+            raise ScheduleError('--settle must be in [0, 60] s')
     except ScheduleError as e:
         print(f'commander: {e}', file=sys.stderr)
         return 2
     rclpy.init(args=argv)
     node = CommanderNode(schedule, args.lead, args.resend_period, args.duration,
-                         max(1, args.wait_subscribers))
+                         max(1, args.wait_subscribers), args.settle)
     try:
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)
