@@ -107,7 +107,10 @@ def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, 
     p99 <= 2 ms plus the same statistic measured at the same time by a bare process sleeping on
     absolute deadlines (tools/bag_wakeup_probe.py): these shared VMs stall every process for
     tens of ms under load, which no player can beat; on a quiet machine that baseline is
-    ~0.1 ms and the bound is the issue's 2 ms."""
+    ~0.1 ms and the bound is the issue's 2 ms. That is the player's timing (DDS source
+    timestamps). As received here it also holds one DDS hop and a second process subject to
+    the same stalls (the listener): 2 ms more and the baseline twice (seen at two hogs on the
+    2 cores: received 2.26-2.29 ms p99 with the player at 0.96-1.09 ms, baseline 0.1 ms)."""
     topics = [f'{namespace}/a', f'{namespace}/b']
     log = _string_bag(tmp_path / 'ten', topics, 10.0, 0.01, jitter_s=0.004)
     n = len(log)
@@ -144,7 +147,7 @@ def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, 
              f'interval p99 {baseline["interval_p99"] / 1e6:.3f} ms, lateness p99 '
              f'{baseline["p99"] / 1e6:.3f} ms; {out.strip()}')
     assert _p99(np.diff(sent) - want) <= bound, facts
-    assert _p99(np.diff(recv) - want) <= bound, facts
+    assert _p99(np.diff(recv) - want) <= 4e6 + 2 * baseline['interval_p99'], facts
     assert 'timing error p50' in out and 'published %d messages' % n in out
     print(facts)
 
@@ -257,7 +260,8 @@ def _lockstep_run(procs, ns, bag, source):
     by an active driver in every run. Returns the source's log when the sim has finished."""
     import rclpy
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
+
+    from dsdm_driver.bench_driver import Probe
     sim_params = ['-p', 'sim.pacing:=lockstep', '-p', 'sim.scenario:=stiff_object',
                   '-p', 'sim.seed:=7'] + NOISE
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), '--discovery-period',
@@ -271,18 +275,14 @@ def _lockstep_run(procs, ns, bag, source):
     wait_for(lambda: procs.log(rec).count('subscribed to') == 2, 60,
              what='the recorder to subscribe to dsdm/command and dsdm/state')
     rclpy.init()
-    node = rclpy.create_node('bag_lockstep_probe')
+    probe = Probe(ns, {}, node_name='bag_lockstep_probe')
     try:
-        wait_for(lambda: node.count_subscribers(f'{ns}/dsdm/command') >= 2, 60,
+        wait_for(lambda: probe.node.count_subscribers(f'{ns}/dsdm/command') >= 2, 60,
                  what='the driver and the recorder on dsdm/command')
-        client = node.create_client(ChangeState, f'{ns}/dsdm_driver/change_state')
-        assert client.wait_for_service(timeout_sec=30), procs.log(drv)
         for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-            fut = client.call_async(ChangeState.Request(transition=Transition(id=tid)))
-            rclpy.spin_until_future_complete(node, fut, timeout_sec=30)
-            assert fut.result() is not None and fut.result().success, procs.log(drv)
+            assert probe.change_state(f'{ns}/dsdm_driver', tid), procs.log(drv)
     finally:
-        node.destroy_node()
+        probe.close()
         rclpy.try_shutdown()
     # --wait-for /clock=2: the driver and the source follow /clock; a source that has not yet
     # discovered the new sim would miss the whole 0.35 s (wall) run. dsdm/sim/truth=1: the

@@ -2,10 +2,11 @@
 
 Lockstep runs (sim.pacing lockstep, driver.pacing feedback) are deterministic: every command is
 published ahead of the sim clock, stamped with the instant it takes effect, and the driver applies
-it at exactly that control step. To make discovery timing irrelevant, the probe (this process),
-the sim and the driver (autostart off) first find each other, then the probe configures and
-activates the driver through its lifecycle services; only then does the driver subscribe to the
-feedback, which starts the sim. Experiments begin at T0 = 1 s of sim time, at rest in HIGH_SPEED.
+it at exactly that control step. To make discovery timing irrelevant, the probe (this process)
+and the driver (autostart off) first find each other, the schedule's first commands go out, the
+probe configures and activates the driver through its lifecycle services, and only then does the
+sim start (it waits for its subscribers). Experiments begin at T0 = 1 s of sim time, at rest in
+HIGH_SPEED.
 
 The watchdog test for a killed sim runs in realtime pacing (the wall-clock case it is about).
 Assertions are on sim time or on stamps, never on wall-clock speed. Figures (shift times) are
@@ -104,14 +105,20 @@ class Pair:
         self.sim = self.driver = None
 
     def start(self, schedule=None, timeout=60.0):
+        """Realtime: sim and driver (autostart) at once. Lockstep: the driver first; once the
+        probe and the driver have found each other, the schedule is published and the driver
+        configured and activated; only then does the sim start. (The driver answers the
+        feedback from configure on, so a sim started earlier would run, inactive driver and
+        all, while the activation is still on its way: under load, past T0.)"""
         pr = self.probe
-        self.sim = self.procs.start(self.sim_args, name='sim')
+        if not self.lockstep:
+            self.sim = self.procs.start(self.sim_args, name='sim')
         self.driver = self.procs.start(self.driver_args, name='driver')
+        sim_topics = [n for n in pr.subs if n in ('truth', 'feedback')]
         wait_for(lambda: (pr.cmd_pub.get_subscription_count() > 0 and
-                          pr.subs[pr.clock_topic].get_publisher_count() > 0 and
-                          all(s.get_publisher_count() > 0 for n, s in pr.subs.items()
-                              if n in ('truth', 'feedback'))) or self._died(),
-                 timeout, what='the probe, the sim and the driver to discover each other')
+                          (pr.clock_topic in sim_topics or
+                           pr.subs[pr.clock_topic].get_publisher_count() > 0)) or self._died(),
+                 timeout, what='the probe and the driver to discover each other')
         assert not self._died(), self.logs()
         if schedule:
             pr.handshake(f'{self.ns}/dsdm_driver')   # no command of the burst may be lost
@@ -120,11 +127,21 @@ class Pair:
             from lifecycle_msgs.msg import Transition
             for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                 assert self.change_state(tid), self.logs()
+            # the sim's sample 0 only once the probe listens to what it records from the sim
+            waits = {'truth': 'dsdm/sim/truth=1', 'feedback': 'dsdm/hw/feedback=2'}
+            extra = []
+            for n in sim_topics:
+                extra += ['--wait-for', waits[n]]
+            self.sim = self.procs.start(self.sim_args[:1] + extra + self.sim_args[1:],
+                                        name='sim')
+        wait_for(lambda: all(pr.subs[n].get_publisher_count() > 0 for n in sim_topics) or
+                 self._died(), timeout, what='the probe to discover the sim')
+        assert not self._died(), self.logs()
         return self
 
     def assert_schedule_applied(self, schedule, states) -> None:
         """Each segment of `schedule` (within the limits) is in force in the State stamped at
-        its start: no command was lost or applied late."""
+        its start, with the driver active: no command was lost or applied late."""
         by_stamp = {round(_stamp(s), 6): s for s in states}
         checked = 0
         for t, torque, mode, _ in schedule:
@@ -133,21 +150,20 @@ class Pair:
                 assert t > _stamp(states[-1]), f'no State stamped {t} s'
                 continue                               # after the end of the run
             checked += 1
+            assert s.phase != PHASE_DISABLED, f'the driver is not active at t = {t} s: {s}'
             assert (s.mode_commanded, s.torque_commanded) == (mode, pytest.approx(torque)), (
                 f'the command for t = {t} s ({torque} N*m, mode {mode}) is not in force at t: '
                 f'mode {s.mode_commanded}, {s.torque_commanded} N*m')
         assert checked, 'no segment start within the run'
 
     def change_state(self, transition_id) -> bool:
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
-        r = self.probe.call(ChangeState, f'{self.ns}/dsdm_driver/change_state',
-                            ChangeState.Request(transition=Transition(id=transition_id)))
-        return r.success
+        return self.probe.change_state(f'{self.ns}/dsdm_driver', transition_id)
 
     def _died(self):
-        return any(p is not None and p.poll() is not None for p in (self.sim, self.driver)
-                   if not self.lockstep or p is self.driver)
+        # a lockstep sim exits by itself after --duration
+        return any(p is not None and p.poll() is not None and (p is self.driver or
+                                                               not self.lockstep)
+                   for p in (self.sim, self.driver))
 
     def wait_sim_done(self, timeout=120.0):
         """Lockstep: the sim exits after --duration; give the recorder a moment to drain."""

@@ -259,21 +259,28 @@ def test_runtime_parameter_changes_are_validated(procs, ros_node, namespace):
     client = AsyncParameterClient(ros_node, f'{namespace}/dsdm_sim')
     assert client.wait_for_services(timeout_sec=30.0), procs.log(sim)
 
+    def answer(send, tries=4):
+        # a request the sim's fresh service reader has not matched yet is lost for good (Fast
+        # DDS, volatile): ask again (setting the same value twice is harmless)
+        for _ in range(tries):
+            fut = send()
+            rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=5.0)
+            if fut.done():
+                return fut.result()
+        raise AssertionError(f'no answer from the sim in {tries} tries:\n{procs.log(sim)}')
+
     def set_(name, value):
-        fut = client.set_parameters([Parameter(name, value=value)])
-        rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=10.0)
-        return fut.result().results[0]
+        return answer(lambda: client.set_parameters([Parameter(name, value=value)])).results[0]
     ok = set_('sim.effort_timeout', 0.05)
     assert ok.successful, ok.reason
     bad = set_('sim.effort_timeout', -1.0)
     assert not bad.successful and 'sim.effort_timeout' in bad.reason
     ro = set_('plant.r1', 20.0)
     assert not ro.successful and 'read-only' in ro.reason
-    fut = client.get_parameters(['sim.effort_timeout', 'plant.r1'])
-    rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=10.0)
-    values = [v.double_value for v in fut.result().values]
+    got = answer(lambda: client.get_parameters(['sim.effort_timeout', 'plant.r1']))
+    values = [v.double_value for v in got.values]
     assert values == [0.05, 23.0]
-    assert procs.stop(sim) == 0
+    assert procs.stop(sim) == 0, procs.log(sim)
 
 
 # ---- the commander -------------------------------------------------------------------------
@@ -318,3 +325,41 @@ def test_commander_settles_after_matching_then_streams(procs, ros_node, namespac
         assert all(m.torque == 0.01 and m.mode == Command.MODE_HIGH_SPEED for _, m in arrivals)
     finally:
         ros_node.destroy_subscription(sub)
+
+
+@pytest.mark.integration
+def test_ctrl_c_while_waiting_for_a_driver_exits_0_without_traceback(procs, namespace):
+    """rclpy's SIGINT handler shuts the context down under the sim's loop thread: that must be
+    a stop (exit 0), not "the sim loop failed" (it was, about 1 time in 6, before the fix)."""
+    import signal as _signal
+    for i in range(2):
+        sim = procs.start(_sim_args(f'{namespace}_{i}'), name=f'sim_int{i}')
+        wait_for(lambda: 'waiting for a subscriber' in procs.log(sim) or sim.poll() is not None,
+                 60, what='the sim waiting for a driver')
+        os.killpg(sim.pid, _signal.SIGINT)
+        sim.wait(20)
+        log = procs.log(sim)
+        assert sim.returncode == 0 and 'Traceback' not in log and 'error' not in log, log
+
+
+@pytest.mark.integration
+def test_context_shut_down_under_the_loop_is_a_stop_not_an_error(namespace):
+    """The deterministic form of the Ctrl-C race above: the context goes away (as rclpy's
+    SIGINT handler does it) while the loop thread waits for a driver and polls rcl."""
+    import rclpy
+    from dsdm_sim_node.sim_node import SimNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = SimNode(namespace=namespace, context=ctx)
+    th = threading.Thread(target=node.run_loop, daemon=True)
+    try:
+        th.start()
+        time.sleep(0.2)                    # lockstep: polling for a feedback subscriber
+        assert not node.done.is_set()
+        ctx.shutdown()
+        assert node.done.wait(5.0)
+        assert node.error is None, node.error
+    finally:
+        node.request_stop()
+        th.join(5.0)
+        rclpy.try_shutdown(context=ctx)

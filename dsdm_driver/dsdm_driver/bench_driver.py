@@ -82,6 +82,8 @@ class Probe:
         self.resend = 0.02
         self.sent = []                   # (stamp [s], torque, mode, impulse, send mono ns)
         self._cmd = Command()
+        self._clients = {}               # (srv_type, name) -> rclpy Client, kept (see call())
+        self.retried_calls = 0           # service requests sent again after no answer
         self._lock = threading.RLock()
         self._running = True
         self._thread = threading.Thread(target=self._run, name='probe', daemon=True)
@@ -193,27 +195,60 @@ class Probe:
             time.sleep(0.01)
         return False
 
-    def call(self, srv_type, name: str, request, timeout: float = 10.0):
-        """Call a service of the driver (spins only this call's client)."""
-        rclpy = self._rclpy
-        cli = self.node.create_client(srv_type, name)
+    def call(self, srv_type, name: str, request, timeout: float = 10.0,
+             attempt_timeout: float = 5.0):
+        """Call a service of the driver (spins only this node, for this call).
+
+        A request can be lost for good when the server has not yet matched this client's
+        request writer (the volatile-reader race of handshake(); wait_for_service only sees our
+        side). So one client per service is kept, and a request that gets no answer within
+        `attempt_timeout` is sent again, until `timeout`. A repeated request must be harmless:
+        see Pair.change_state in the tests for the one that is not."""
+        from rclpy.executors import SingleThreadedExecutor
+        key = (srv_type, name)
+        cli = self._clients.get(key)
+        if cli is None:
+            cli = self._clients[key] = self.node.create_client(srv_type, name)
+        if not cli.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f'service {name} not available')
+        ex = SingleThreadedExecutor(context=self.node.context)
+        ex.add_node(self.node)
+        deadline = time.monotonic() + timeout
         try:
-            if not cli.wait_for_service(timeout_sec=timeout):
-                raise TimeoutError(f'service {name} not available')
-            fut = cli.call_async(request)
-            from rclpy.executors import SingleThreadedExecutor
-            ex = SingleThreadedExecutor(context=self.node.context)
-            ex.add_node(self.node)
-            try:
-                ex.spin_until_future_complete(fut, timeout_sec=timeout)
-            finally:
-                ex.remove_node(self.node)
-            if not fut.done():
-                raise TimeoutError(f'service {name} did not answer')
-            return fut.result()
+            while True:
+                fut = cli.call_async(request)
+                left = deadline - time.monotonic()
+                ex.spin_until_future_complete(fut, timeout_sec=max(0.0, min(attempt_timeout,
+                                                                           left)))
+                if fut.done():
+                    return fut.result()
+                cli.remove_pending_request(fut)      # a late answer to it is ignored
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(f'service {name} did not answer within {timeout:g} s')
+                self.retried_calls += 1
         finally:
-            self.node.destroy_client(cli)
-            del rclpy
+            ex.remove_node(self.node)
+
+    def change_state(self, driver_node: str, transition_id: int, timeout: float = 30.0) -> bool:
+        """A lifecycle transition of `driver_node` (fully qualified name); True if it is done.
+        A refusal after a repeated request (call()) may only mean that the first request was
+        carried out and its answer lost: then the node's state decides."""
+        from lifecycle_msgs.msg import State, Transition
+        from lifecycle_msgs.srv import ChangeState, GetState
+        retried = self.retried_calls
+        r = self.call(ChangeState, f'{driver_node}/change_state',
+                      ChangeState.Request(transition=Transition(id=transition_id)), timeout)
+        if r.success:
+            return True
+        goal = {Transition.TRANSITION_CONFIGURE: State.PRIMARY_STATE_INACTIVE,
+                Transition.TRANSITION_ACTIVATE: State.PRIMARY_STATE_ACTIVE,
+                Transition.TRANSITION_DEACTIVATE: State.PRIMARY_STATE_INACTIVE,
+                Transition.TRANSITION_CLEANUP: State.PRIMARY_STATE_UNCONFIGURED}.get(
+                    transition_id)
+        if goal is None or self.retried_calls == retried:
+            return False
+        now = self.call(GetState, f'{driver_node}/get_state', GetState.Request(), timeout)
+        return now.current_state.id == goal
 
     def handshake(self, driver_node: str, timeout: float = 30.0) -> None:
         """Return once the driver `driver_node` (fully qualified name) is sure to receive what

@@ -105,8 +105,8 @@ class _Fail(Exception):
 class SimNode(Node):
     """The sim node; `run_loop()` is the 1 kHz loop (call it in its own thread)."""
 
-    def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=()):
-        super().__init__('dsdm_sim')
+    def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=(), **node_kwargs):
+        super().__init__('dsdm_sim', **node_kwargs)
         self.wait_wants = list(wait_for)
         self.error_text = ''
         try:
@@ -245,7 +245,9 @@ class SimNode(Node):
             else:
                 self._realtime()
         except Exception as e:  # noqa: BLE001 - reported by main(), exit status 1
-            if not self.stop.is_set():
+            # Ctrl-C: rclpy's signal handler shuts the context down before main() asks this
+            # thread to stop, and the next rcl call here fails: that is a stop, not an error
+            if not self.stop.is_set() and self.context.ok():
                 self.error = e
                 traceback.print_exc()
         finally:
