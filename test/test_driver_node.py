@@ -86,6 +86,11 @@ class Pair:
         self.sim_args = [executable('dsdm_sim_node', 'node')]
         if self.lockstep:
             self.sim_args += ['--duration', f'{duration:.3f}']
+            # started after the probe (see start()): sample 0 once it listens to the sim
+            waits = {'truth': 'dsdm/sim/truth=1', 'feedback': 'dsdm/hw/feedback=2'}
+            for n in topics:
+                if n in waits:
+                    self.sim_args += ['--wait-for', waits[n]]
         self.sim_args += ['--ros-args', '-r', f'__ns:={namespace}',
                           '-p', f'sim.pacing:={"lockstep" if self.lockstep else "realtime"}']
         if scenario:
@@ -127,13 +132,7 @@ class Pair:
             from lifecycle_msgs.msg import Transition
             for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
                 assert self.change_state(tid), self.logs()
-            # the sim's sample 0 only once the probe listens to what it records from the sim
-            waits = {'truth': 'dsdm/sim/truth=1', 'feedback': 'dsdm/hw/feedback=2'}
-            extra = []
-            for n in sim_topics:
-                extra += ['--wait-for', waits[n]]
-            self.sim = self.procs.start(self.sim_args[:1] + extra + self.sim_args[1:],
-                                        name='sim')
+            self.sim = self.procs.start(self.sim_args, name='sim')
         wait_for(lambda: all(pr.subs[n].get_publisher_count() > 0 for n in sim_topics) or
                  self._died(), timeout, what='the probe to discover the sim')
         assert not self._died(), self.logs()

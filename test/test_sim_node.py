@@ -252,34 +252,31 @@ def test_bad_parameter_file_content_exit_2(tmp_path, namespace):
 
 @pytest.mark.integration
 def test_runtime_parameter_changes_are_validated(procs, ros_node, namespace):
-    import rclpy
+    from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
+    from dsdm_driver.bench_driver import Probe
     sim = procs.start(_sim_args(namespace), name='sim_params')   # lockstep, waits for a driver
-    client = AsyncParameterClient(ros_node, f'{namespace}/dsdm_sim')
-    assert client.wait_for_services(timeout_sec=30.0), procs.log(sim)
-
-    def answer(send, tries=4):
-        # a request the sim's fresh service reader has not matched yet is lost for good (Fast
-        # DDS, volatile): ask again (setting the same value twice is harmless)
-        for _ in range(tries):
-            fut = send()
-            rclpy.spin_until_future_complete(ros_node, fut, timeout_sec=5.0)
-            if fut.done():
-                return fut.result()
-        raise AssertionError(f'no answer from the sim in {tries} tries:\n{procs.log(sim)}')
-
-    def set_(name, value):
-        return answer(lambda: client.set_parameters([Parameter(name, value=value)])).results[0]
-    ok = set_('sim.effort_timeout', 0.05)
-    assert ok.successful, ok.reason
-    bad = set_('sim.effort_timeout', -1.0)
-    assert not bad.successful and 'sim.effort_timeout' in bad.reason
-    ro = set_('plant.r1', 20.0)
-    assert not ro.successful and 'read-only' in ro.reason
-    got = answer(lambda: client.get_parameters(['sim.effort_timeout', 'plant.r1']))
-    values = [v.double_value for v in got.values]
-    assert values == [0.05, 23.0]
+    # Probe.call: sends a request again that the sim's fresh service reader lost (setting the
+    # same value twice is harmless)
+    pr = Probe(namespace, {}, node_name='sim_params_probe')
+    try:
+        def set_(name, value):
+            req = SetParameters.Request(parameters=[Parameter(name,
+                                                              value=value).to_parameter_msg()])
+            return pr.call(SetParameters, f'{namespace}/dsdm_sim/set_parameters', req,
+                           30.0).results[0]
+        ok = set_('sim.effort_timeout', 0.05)
+        assert ok.successful, ok.reason
+        bad = set_('sim.effort_timeout', -1.0)
+        assert not bad.successful and 'sim.effort_timeout' in bad.reason
+        ro = set_('plant.r1', 20.0)
+        assert not ro.successful and 'read-only' in ro.reason
+        got = pr.call(GetParameters, f'{namespace}/dsdm_sim/get_parameters',
+                      GetParameters.Request(names=['sim.effort_timeout', 'plant.r1']), 30.0)
+        values = [v.double_value for v in got.values]
+        assert values == [0.05, 23.0]
+    finally:
+        pr.close()
     assert procs.stop(sim) == 0, procs.log(sim)
 
 

@@ -202,8 +202,8 @@ class Probe:
         A request can be lost for good when the server has not yet matched this client's
         request writer (the volatile-reader race of handshake(); wait_for_service only sees our
         side). So one client per service is kept, and a request that gets no answer within
-        `attempt_timeout` is sent again, until `timeout`. A repeated request must be harmless:
-        see Pair.change_state in the tests for the one that is not."""
+        `attempt_timeout` is sent again, until `timeout`. A repeated request must be harmless;
+        change_state() below deals with the one that is not."""
         from rclpy.executors import SingleThreadedExecutor
         key = (srv_type, name)
         cli = self._clients.get(key)
