@@ -10,6 +10,7 @@ SHELL := /bin/bash
 DOMAIN ?= $(shell echo $$(( ($$$$ % 80) + 11 )))
 RUN_ENV = . .setup/env.sh && export ROS_DOMAIN_ID=$(DOMAIN) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 PYTEST_ARGS ?=
+BENCH_ARGS ?=
 TESTS ?= test
 REALTIME ?= 0
 
@@ -34,7 +35,7 @@ demo: setup
 	@$(RUN_ENV) && python -m dsdm_sim_node.demo $(if $(filter 1,$(REALTIME)),--realtime,)
 
 bench: setup
-	@$(RUN_ENV) && python -m dsdm_sim_node.bench
+	@$(RUN_ENV) && cd test && python -m bench --out $(CURDIR)/runs/bench $(BENCH_ARGS)
 
 clean:
 	rm -rf build install log

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -22,6 +21,9 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(REPO, 'test'))
+
+from tools.processes import executable as _executable  # noqa: E402
+from tools.processes import python_module, reap as _reap, start as _start  # noqa: E402,F401
 
 _STARTED: list[subprocess.Popen] = []
 _ns_counter = itertools.count()
@@ -45,28 +47,6 @@ def _ros_environment():
     assert not alive, f'processes left running after the tests: {[p.args for p in alive]}'
 
 
-def _reap(p: subprocess.Popen, grace: float = 5.0) -> None:
-    """Stop a process we started and everything in its process group."""
-    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if p.poll() is not None:
-            break
-        try:
-            os.killpg(p.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            p.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-    # the group may still hold children of the leader
-    try:
-        os.killpg(p.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    if p.poll() is None:
-        p.wait(2.0)
-
-
 class Procs:
     """Start processes for one test; `stop` and the fixture teardown reap them."""
 
@@ -76,16 +56,11 @@ class Procs:
         self.logs: dict[int, str] = {}
 
     def start(self, args, name=None, env=None, **kw) -> subprocess.Popen:
+        """Start `args` (an executable, or python_module(...)) in its own process group,
+        with test/ on PYTHONPATH; output to a log file read by log()."""
         name = name or os.path.basename(str(args[0]))
         log = str(self.tmp_path / f'{name}.{len(self.procs)}.log')
-        out = open(log, 'wb')
-        full_env = dict(os.environ)
-        if env:
-            full_env.update(env)
-        p = subprocess.Popen([str(a) for a in args], stdout=out, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, env=full_env, start_new_session=True,
-                             **kw)
-        out.close()
+        p = _start(args, log, env, **kw)
         self.procs.append(p)
         _STARTED.append(p)
         self.logs[p.pid] = log
@@ -122,8 +97,7 @@ def namespace():
 
 def executable(package: str, exe: str) -> str:
     """Resolve an executable exactly as `ros2 run` does: <package prefix>/lib/<package>/<exe>."""
-    from ament_index_python.packages import get_package_prefix
-    path = os.path.join(get_package_prefix(package), 'lib', package, exe)
+    path = _executable(package, exe)
     assert os.path.isfile(path) and os.access(path, os.X_OK), f'{path} is not an executable'
     return path
 

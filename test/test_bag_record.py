@@ -14,14 +14,13 @@ import os
 import signal
 import struct
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from conftest import executable, wait_for
+from conftest import executable, python_module, wait_for
 from tools.bag_msgs import DSDM_TYPES, STD_TYPES, filled, plain, to_rclpy
 
 pytestmark = pytest.mark.integration
@@ -131,8 +130,8 @@ def test_sigkill_leaves_a_bag_readable_up_to_its_last_whole_chunk(procs, namespa
     bag = tmp_path / 'killed'
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), '--flush-interval',
                        '0.25', f'{namespace}/dsdm/state'], name='record')
-    pub = procs.start([sys.executable, '-m', 'dsdm_driver.bag.bench', 'publish', '--ns',
-                       namespace, '--topics', '1', '--duration', '30'], name='load')
+    pub = procs.start(python_module('bench.bag', 'publish', '--ns', namespace, '--topics', 1,
+                                    '--duration', 30), name='load')
     wait_for(lambda: 'publishing' in procs.log(pub), 30, what='the load to start')
     time.sleep(2.5)
     os.killpg(rec.pid, signal.SIGKILL)
@@ -163,7 +162,7 @@ def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
     """The long one: 3 x 1 kHz for 60 s; the bag holds exactly what was published."""
     from rclpy.serialization import deserialize_message
 
-    from dsdm_driver.bag.bench import TOPICS
+    from bench.bag import TOPICS
     from dsdm_driver.bag.reader import open_bag
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
     duration = float(os.environ.get('DSDM_BAG_NOLOSS_SECONDS', '60'))
@@ -171,8 +170,8 @@ def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
     names = [f'{namespace}/{t}' for t in TOPICS]
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), *names],
                       name='record')
-    pub = procs.start([sys.executable, '-m', 'dsdm_driver.bag.bench', 'publish', '--ns',
-                       namespace, '--duration', str(duration)], name='load')
+    pub = procs.start(python_module('bench.bag', 'publish', '--ns', namespace, '--duration',
+                                    duration), name='load')
     pub.wait(duration + 120)
     out = procs.log(pub).strip().splitlines()
     sent = json.loads(out[-1])['sent']

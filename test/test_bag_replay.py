@@ -261,7 +261,7 @@ def _lockstep_run(procs, ns, bag, source):
     import rclpy
     from lifecycle_msgs.msg import Transition
 
-    from dsdm_driver.bench_driver import Probe
+    from tools.probe import Probe
     sim_params = ['-p', 'sim.pacing:=lockstep', '-p', 'sim.scenario:=stiff_object',
                   '-p', 'sim.seed:=7'] + NOISE
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), '--discovery-period',

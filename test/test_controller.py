@@ -11,8 +11,9 @@ import pytest
 from dsdm_driver import controller as C
 from dsdm_driver.contact import ContactDetector, window_samples
 from dsdm_driver.model import MODE_HIGH_FORCE, MODE_HIGH_SPEED, DsdmModel, saturate_motor_torque
-from dsdm_driver.params import load_defaults
-from tools.fault_harness import random_schedule
+from dsdm_sim_node.sim_params import load_defaults
+from tools import closed_loop as CL
+from tools.schedules import random_schedule, scenario_schedule
 
 PP, DP, SP = load_defaults()
 M = DsdmModel(PP)
@@ -51,34 +52,15 @@ class Script:
 
 
 def closed_loop(scenario='', seconds=1.0, schedule=None, drv=None, record=None):
-    """Run controller + SimCore; schedule(t) -> (torque, mode, impulse) or None (no command).
+    """The one closed loop (tools/closed_loop.py) with the prototype's pacing;
     record(t, out, core) is called every step. Returns (controller, core)."""
-    from dsdm_sim_node.scenario import load_scenario
-    from dsdm_sim_node.sim_core import SimCore
-    sc = load_scenario(scenario)
-    d = DP.replace(**sc.command.get('driver', {}))
-    if drv:
-        d = d.replace(**drv)
-    core = SimCore(PP, SP, sc)
-    c = C.ShiftController(PP, d)
-    for _ in range(int(round(seconds * SP.rate))):
-        t = core.plant.t
-        if schedule is not None:
-            cmd = schedule(t)
-            if cmd is not None:
-                c.submit_command(t, NAN, *cmd)
-        a1, v1, a2, v2, br = core.sample()
-        c.set_feedback(t, a1, v1, a2, v2, br, core.sensors.brake_sensed, core.drive_enabled,
-                       core.seq)
-        o = c.step(t, True)
-        if record is not None:
-            record(t, o, core)
-        core.step((core.seq, o.m1_torque, o.m2_torque, o.brake_engage, o.enable))
-    return c, core
+    r = CL.run(scenario, seconds, schedule, drv=drv, pacing=DP.pacing, rows=False,
+               on_cycle=None if record is None else lambda t, c, o, core: record(t, o, core))
+    return r.ctrl, r.core
 
 
 def constant(torque, mode=HS, t0=0.0, impulse=NAN):
-    return lambda t: (torque if t >= t0 else 0.0, mode, impulse)
+    return lambda t: (torque if t >= t0 else 0.0, mode, impulse)     # zero torque before t0
 
 
 # ---- conventions --------------------------------------------------------------------------------
@@ -482,17 +464,7 @@ def test_saturation_never_exceeds_limits_and_the_drive_never_clips():
                                               ('compliant_object', 0.6),
                                               ('constant_speed_shift', 0.8)])
 def test_brake_never_requested_while_m1_turns_closed_loop(scenario, seconds):
-    from dsdm_sim_node.scenario import load_scenario
-    sc = load_scenario(scenario).command
-    changes = list(sc['changes'])
-
-    def schedule(t):
-        cmd = [sc['torque'], sc['mode'], sc['expected_impulse']]
-        for ch in changes:
-            if ch['time'] <= t + 1e-12:
-                cmd = [ch.get('torque', cmd[0]), ch.get('mode', cmd[1]),
-                       ch.get('expected_impulse', cmd[2])]
-        return tuple(cmd)
+    schedule = scenario_schedule(scenario)
     bad = []
     prev = {'req': True}
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
-from dsdm_driver.params import load_defaults
+from dsdm_sim_node.sim_params import load_defaults
 from dsdm_msgs.msg import State
 from dsdm_sim_node.experiment import run_experiment
 from dsdm_sim_node.scenario import load_scenario

@@ -27,8 +27,8 @@ from conftest import REPO, executable, wait_for
 
 rclpy = pytest.importorskip('rclpy')
 
-from dsdm_driver.bench_driver import Probe  # noqa: E402
-from dsdm_driver.params import load_defaults  # noqa: E402
+from tools.probe import Probe  # noqa: E402
+from dsdm_sim_node.sim_params import load_defaults  # noqa: E402
 from dsdm_driver.qos import HW_QOS, STATE_QOS  # noqa: E402
 
 pytestmark = pytest.mark.integration

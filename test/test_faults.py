@@ -1,5 +1,5 @@
 """Injected faults (issue 7), unit tier: the real sim core with the fault injected and the real
-controller, in lockstep exactly as the nodes run it (tools/fault_harness.py), deterministic.
+controller, in lockstep exactly as the nodes run it (tools/closed_loop.py), deterministic.
 
 One test per injected fault: detection, reaction and recovery within the times of the fault table
 (FAULTS.md; the figures are printed with pytest -s). Plus the fault descriptions themselves
@@ -13,7 +13,7 @@ import pytest
 from dsdm_driver import controller as C
 from dsdm_sim_node import faults as F
 from dsdm_sim_node.scenario import ScenarioError, validate
-from tools.fault_harness import DP, PP, SP, Fault, constant, run, scenario_schedule
+from tools.closed_loop import DP, PP, SP, Fault, constant, run, scenario_schedule
 
 T = 1.0 / SP.rate
 CSS = scenario_schedule('constant_speed_shift')       # 1 rad/s in HS, HF asked for at 0.3 s
@@ -300,7 +300,9 @@ def test_scenario_fault_errors_name_the_key(spec, key):
 
 
 def test_sim_fault_parameters_are_validated_like_the_others():
-    from dsdm_driver.params import ParameterError, validate_value
+    from dsdm_driver.params import ParameterError
+    from dsdm_sim_node.sim_params import SCHEMA
+    validate_value = SCHEMA.validate_value
     with pytest.raises(ParameterError, match='sim.fault: must be one of'):
         validate_value('sim.fault', 'gremlins')
     with pytest.raises(ParameterError, match='sim.fault_time'):

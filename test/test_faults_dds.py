@@ -51,7 +51,7 @@ def _clear(pair):
 
 
 def _limits_ok(efforts):
-    from dsdm_driver.params import load_defaults
+    from dsdm_sim_node.sim_params import load_defaults
     _, dp, _ = load_defaults()
     for e in efforts:
         assert math.isfinite(e.m1_torque) and math.isfinite(e.m2_torque), e
@@ -150,7 +150,7 @@ def test_brake_that_does_not_engage_m2_holds_over_dds(pair_factory):
     _limits_ok(efforts)
     req = next(s for s in states if _stamp(s) >= t_hf - 1e-9 and s.brake_requested)
     f = next(s for s in states if s.phase == PHASE_FAULT)
-    from dsdm_driver.params import load_defaults
+    from dsdm_sim_node.sim_params import load_defaults
     _, dp, _ = load_defaults()
     assert dp.engage_timeout - 1e-6 <= _stamp(f) - _stamp(req) <= dp.engage_timeout + 0.002
     assert 'not engaged' in f.fault and f.enabled and f.brake_requested
@@ -268,7 +268,7 @@ def test_lifecycle_configure_refuses_a_bad_override_and_runtime_changes_are_vali
     from lifecycle_msgs.srv import ChangeState
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import GetParameters, SetParameters
-    from dsdm_driver.bench_driver import Probe
+    from tools.probe import Probe
     node = executable('dsdm_driver', 'node')
     bad = procs.start([node, '--ros-args', '-r', f'__ns:={namespace}_bad', '-p',
                        'driver.autostart:=false', '-p', 'driver.hold_gain:=-1.0'], name='bad')

@@ -1,7 +1,7 @@
 """Robustness of the driver to sensor noise (issue 7), unit tier: no rclpy, no processes.
 
 The velocity estimator (dsdm_driver/estimator.py) against closed forms, and the closed loop of
-the real controller with the real sim core (tools/fault_harness.py, lockstep semantics) with
+the real controller with the real sim core (tools/closed_loop.py, lockstep semantics) with
 seeded noise: drive velocity noise (sim.velocity_noise) and count jitter
 (sim.encoder_noise_ticks). The figures the report quotes are printed (pytest -s).
 
@@ -19,8 +19,9 @@ import pytest
 
 from dsdm_driver import controller as C
 from dsdm_driver.estimator import VelocityEstimator, velocity_quantum
-from dsdm_driver.params import ParameterError, load_defaults, validate_set
-from tools.fault_harness import constant, random_schedule, run, scenario_schedule
+from dsdm_driver.params import ParameterError, validate_set
+from dsdm_sim_node.sim_params import load_defaults
+from tools.closed_loop import constant, random_schedule, run, scenario_schedule
 
 PP, DP, SP = load_defaults()
 Q = 2 * math.pi / PP.m1_encoder_ticks          # one count [rad]

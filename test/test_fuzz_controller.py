@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsdm_driver import controller as C
-from dsdm_driver.params import load_defaults
+from dsdm_sim_node.sim_params import load_defaults
 
 PP, DP, SP = load_defaults()
 T = 1.0 / DP.control_rate

@@ -39,8 +39,8 @@ def _weird_float(rng):
 
 def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, namespace):
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, Command
-    from dsdm_driver.bench_driver import Probe
-    from dsdm_driver.params import load_defaults
+    from tools.probe import Probe
+    from dsdm_sim_node.sim_params import load_defaults
     from dsdm_driver.qos import HW_QOS
     from dsdm_sim_node import cdr
     _, dp, _ = load_defaults()

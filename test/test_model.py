@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dsdm_driver.model import DsdmModel, saturate_motor_torque
-from dsdm_driver.params import load_defaults
+from dsdm_sim_node.sim_params import load_defaults
 
 PP, _, _ = load_defaults()
 M = DsdmModel(PP)

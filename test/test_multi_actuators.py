@@ -39,7 +39,7 @@ def _counts(log: str, prefix: str) -> dict:
 
 def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tmp_path):
     from dsdm_driver.bag.reader import open_bag
-    from dsdm_driver.bench_driver import Probe
+    from tools.probe import Probe
     from dsdm_driver.qos import HW_QOS
     from dsdm_msgs.msg import SimTruth
     from rclpy.serialization import deserialize_message

@@ -7,6 +7,9 @@ import yaml
 
 from conftest import REPO
 from dsdm_driver import params as P
+from dsdm_sim_node import sim_params as S
+
+ALL = ('plant', 'driver', 'sim')
 
 PROTO = os.path.join(REPO, 'config', 'dsdm_prototype.yaml')
 
@@ -31,16 +34,17 @@ def _write(tmp_path, flat_overrides=None, drop=(), raw=None):
 
 
 def test_prototype_file_is_complete_and_valid():
-    values = P.load_parameter_file(PROTO)
-    assert set(values) == set(P.SPEC_BY_NAME)
-    plant, drv, sim = P.load_defaults(PROTO)
+    values = S.SCHEMA.load_file(PROTO, ALL)
+    assert set(values) == set(S.SCHEMA.by_name)
+    assert set(P.load_parameter_file(PROTO)) == set(P.SPEC_BY_NAME)   # plant.* + driver.*
+    plant, drv, sim = S.load_defaults(PROTO)
     assert (plant.r1, plant.r2) == (23.0, 474.0)
     assert drv.control_rate == 1000.0 and drv.w_eps == 10.0
     assert sim.substeps >= 10
 
 
 def test_prototype_reproduces_the_seed_derivation():
-    plant, drv, _ = P.load_defaults(PROTO)
+    plant, drv = P.load_defaults(PROTO)
     # DESIGN §3: R2^2 I2 / (R1^2 I1) ~ 425, table torques, brake holds M2 at stall.
     np_ratio = plant.r2 ** 2 * plant.i2 / (plant.r1 ** 2 * plant.i1)
     assert abs(np_ratio - 425) < 1
@@ -60,15 +64,22 @@ def test_every_key_of_the_file_carries_a_unit_comment():
 
 
 def test_every_spec_has_unit_and_description():
-    for s in P.SPECS:
+    for s in S.SCHEMA.specs:
         assert s.unit and s.description, s.name
-        assert s.section in ('plant', 'driver', 'sim'), s.name
+        assert s.section in ALL, s.name
+    # each package owns its section: the driver's schema knows no sim.* key
+    assert {s.section for s in P.SCHEMA.specs} == {'plant', 'driver'}
+
+
+def test_the_fault_choices_are_the_fault_types():
+    from dsdm_sim_node.faults import FAULT_TYPES
+    assert S.SCHEMA.by_name['sim.fault'].choices == ('',) + FAULT_TYPES
 
 
 @pytest.mark.parametrize('name', ['plant.r1', 'driver.w_eps', 'sim.substeps'])
 def test_missing_key_is_named(tmp_path, name):
     with pytest.raises(P.ParameterError, match=f'{name}: missing'):
-        P.load_parameter_file(_write(tmp_path, drop=[name]))
+        S.SCHEMA.load_file(_write(tmp_path, drop=[name]), ALL)
 
 
 @pytest.mark.parametrize('name,value,pattern', [
@@ -85,7 +96,7 @@ def test_missing_key_is_named(tmp_path, name):
 ])
 def test_bad_values_are_refused_with_the_key(tmp_path, name, value, pattern):
     with pytest.raises(P.ParameterError) as e:
-        P.load_parameter_file(_write(tmp_path, {name: value}))
+        S.SCHEMA.load_file(_write(tmp_path, {name: value}), ALL)
     assert pattern in str(e.value)
     assert 'p.yaml' in str(e.value)
 
@@ -100,7 +111,7 @@ def test_sections_are_independent(tmp_path):
     path = _write(tmp_path, drop=['sim.rate'])
     P.load_parameter_file(path, sections=('plant', 'driver'))
     with pytest.raises(P.ParameterError, match='sim.rate'):
-        P.load_parameter_file(path, sections=('plant', 'sim'))
+        S.SCHEMA.load_file(path, ('plant', 'sim'))
 
 
 @pytest.mark.parametrize('raw,pattern', [
@@ -125,7 +136,7 @@ def test_non_finite_values_refused():
 
 
 def test_replace_validates():
-    plant, drv, _ = P.load_defaults(PROTO)
+    plant, drv = P.load_defaults(PROTO)
     assert drv.replace(w_eps=5.0).w_eps == 5.0
     with pytest.raises(P.ParameterError, match='driver.w_eps'):
         drv.replace(w_eps=-1.0)

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from dsdm_driver.model import DsdmModel, saturate_motor_torque
-from dsdm_driver.params import load_defaults
+from dsdm_sim_node.sim_params import load_defaults
 from dsdm_sim_node import environments as envs
 from dsdm_sim_node.plant import LOCKED, OPEN, SLIPPING, Plant
 from dsdm_sim_node.scenario import ScenarioError, list_scenarios, load_scenario, validate

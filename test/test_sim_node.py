@@ -168,7 +168,7 @@ def test_lockstep_is_bit_identical_on_two_runs(procs, ros_node, namespace):
 
 @pytest.mark.integration
 def test_effort_watchdog_zero_torque_and_brake(procs, ros_node, namespace):
-    from dsdm_driver.params import load_defaults
+    from dsdm_sim_node.sim_params import load_defaults
     pp, _, sp = load_defaults()
     rec, log = _run_lockstep(procs, ros_node, namespace, 300,
                              ['sim.lockstep_timeout:=0.005'],
@@ -254,7 +254,7 @@ def test_bad_parameter_file_content_exit_2(tmp_path, namespace):
 def test_runtime_parameter_changes_are_validated(procs, ros_node, namespace):
     from rcl_interfaces.srv import GetParameters, SetParameters
     from rclpy.parameter import Parameter
-    from dsdm_driver.bench_driver import Probe
+    from tools.probe import Probe
     sim = procs.start(_sim_args(namespace), name='sim_params')   # lockstep, waits for a driver
     # Probe.call: sends a request again that the sim's fresh service reader lost (setting the
     # same value twice is harmless)

@@ -146,9 +146,9 @@ class DriverNode(LifecycleNode):
                 # declared by an earlier configure: the declared values (command line, runtime
                 # changes) are in force; validate them again
                 current = {s.name: self.get_parameter(s.name).value
-                           for s in prm.SPECS if s.section in SECTIONS}
+                           for s in prm.SCHEMA.section_specs(SECTIONS)}
                 return prm.validate_set(current, SECTIONS), None
-            return declare_section_parameters(self, SECTIONS, file_values), None
+            return declare_section_parameters(self, prm.SCHEMA, SECTIONS, file_values), None
         except prm.ParameterError as e:
             return None, f'{path} with the command-line overrides: {e}'
         except (InvalidParameterTypeException, InvalidParameterValueException,
@@ -172,7 +172,8 @@ class DriverNode(LifecycleNode):
         drv = prm.driver_params(values)
         self._drv = drv
         self._ctrl = ShiftController(plant, drv)
-        self._validator = RuntimeValidator(values, SECTIONS, self._on_parameters_changed)
+        self._validator = RuntimeValidator(prm.SCHEMA, values, SECTIONS,
+                                           self._on_parameters_changed)
         self._param_cb = self.add_on_set_parameters_callback(self._validator)
         self._use_sim_time = bool(self.get_parameter('use_sim_time').value)
         # hardware interface (a plain publisher: the fail-safe must go out in every state)
@@ -658,10 +659,9 @@ def _usage() -> str:
     lines = ['parameters (plant.* and driver.* from the file named by params_file; any of them '
              'can be overridden with -p name:=value):',
              f'  params_file  ROS 2 parameter file (default: {prm.default_parameter_file()})']
-    for s in prm.SPECS:
-        if s.section in SECTIONS:
-            rt = ' (runtime)' if s.runtime else ''
-            lines.append(f'  {s.name}  {s.describe()}{rt}')
+    for s in prm.SCHEMA.section_specs(SECTIONS):
+        rt = ' (runtime)' if s.runtime else ''
+        lines.append(f'  {s.name}  {s.describe()}{rt}')
     return '\n'.join(lines)
 
 

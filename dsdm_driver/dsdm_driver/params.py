@@ -1,12 +1,14 @@
 """The DSDM parameter set: schema, loading and validation, in one place (no ROS imports).
 
 The values live in `config/dsdm_prototype.yaml` (a ROS 2 parameter file, `/**: ros__parameters:`);
-this module knows every key's type, unit, range and meaning, and checks a file or a single runtime
-change against them. Nodes declare their ROS parameters from `SPECS` (see `ros_params.py`), so the
-descriptors shown by `ros2 param describe` and the checks here cannot drift apart.
+a `Schema` knows every key's type, unit, range and meaning, and checks a file or a single runtime
+change against them. Nodes declare their ROS parameters from a schema (see `ros_params.py`), so
+the descriptors shown by `ros2 param describe` and the checks here cannot drift apart.
 
-Sections: `plant.*` (physics, used by the driver's model and by the sim as the true plant),
-`driver.*` (dsdm_driver only), `sim.*` (dsdm_sim_node only).
+Sections: `plant.*` (physics, used by the driver's model and by the sim as the true plant) and
+`driver.*` are defined here (`SCHEMA`); dsdm_sim_node extends this schema with its own `sim.*`
+section (`dsdm_sim_node/sim_params.py`). One file serves every node: a schema validates the
+sections it is asked for and ignores the others.
 """
 from __future__ import annotations
 
@@ -18,9 +20,10 @@ from typing import Any, Iterable, Mapping, Optional
 import yaml
 
 __all__ = [
-    'ParameterError', 'ParamSpec', 'SPECS', 'SPEC_BY_NAME', 'PlantParams', 'DriverParams',
-    'SimParams', 'load_parameter_file', 'default_parameter_file', 'validate_value',
-    'validate_set', 'plant_params', 'driver_params', 'sim_params', 'load_defaults',
+    'ParameterError', 'ParamSpec', 'Schema', 'SCHEMA', 'SPECS', 'SPEC_BY_NAME', 'PlantParams',
+    'DriverParams', 'float_param', 'int_param', 'bool_param', 'str_param',
+    'read_parameter_file', 'load_parameter_file', 'default_parameter_file', 'validate_value',
+    'validate_set', 'plant_params', 'driver_params', 'load_defaults',
 ]
 
 
@@ -59,21 +62,23 @@ class ParamSpec:
         return f'{self.description} [{self.unit}]{rng}'
 
 
-def _f(name, unit, desc, low=None, high=None, low_open=False, runtime=False):
+def float_param(name, unit, desc, low=None, high=None, low_open=False, runtime=False):
     return ParamSpec(name, float, unit, desc, low, high, low_open, (), runtime)
 
 
-def _i(name, unit, desc, low=None, high=None, runtime=False):
+def int_param(name, unit, desc, low=None, high=None, runtime=False):
     return ParamSpec(name, int, unit, desc, low, high, False, (), runtime)
 
 
-def _b(name, desc, runtime=False):
+def bool_param(name, desc, runtime=False):
     return ParamSpec(name, bool, 'bool', desc, runtime=runtime)
 
 
-def _s(name, desc, choices=(), runtime=False):
+def str_param(name, desc, choices=(), runtime=False):
     return ParamSpec(name, str, '-', desc, choices=tuple(choices), runtime=runtime)
 
+
+_f, _i, _b, _s = float_param, int_param, bool_param, str_param
 
 SPECS: tuple[ParamSpec, ...] = (
     # ---- plant: physics (seed §Modeling), shared by the driver's model and the sim ----
@@ -158,41 +163,7 @@ SPECS: tuple[ParamSpec, ...] = (
     _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint'),
     _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
        low_open=True),
-
-    # ---- sim ----
-    _s('sim.pacing', 'realtime: 1 kHz on absolute deadlines; lockstep: wait for each answer',
-       ('realtime', 'lockstep')),
-    _f('sim.rate', 'Hz', 'simulation and feedback rate', 10.0, 10000.0),
-    _i('sim.substeps', '-', 'integration sub-steps per period', 10, 10000),
-    _f('sim.effort_timeout', 's', 'drive watchdog: no effort -> zero torque, brake engaged',
-       0.0, 10.0, low_open=True, runtime=True),
-    _f('sim.lockstep_timeout', 's', 'lockstep: wall time to wait for an answer before stepping '
-       'without one', 0.0, 60.0, low_open=True, runtime=True),
-    _b('sim.brake_sensed', 'feedback reports the sensed brake state'),
-    _f('sim.velocity_filter_cutoff', 'Hz', 'first-order filter on finite-difference velocity '
-       '(0 = raw)', 0.0, 1e5),
-    _f('sim.velocity_noise', 'rad/s', 'std of noise on velocity estimates', 0.0, 1e4),
-    _i('sim.encoder_noise_ticks', 'ticks', 'uniform +-N tick noise on encoder angles', 0, 1000),
-    _i('sim.latency_periods', '-', 'feedback delayed by this many periods', 0, 1000),
-    _i('sim.seed', '-', 'noise seed', 0, (1 << 31) - 1),
-    _s('sim.scenario', 'scenario name in config/scenarios, or a path; empty = free motion'),
-    _b('sim.publish_clock', 'publish /clock (lockstep)'),
-    # injected fault (one; a scenario's faults: list gives any number; dsdm_sim_node/faults.py)
-    _s('sim.fault', 'injected fault; empty = none', ('', 'brake_no_engage', 'brake_late',
-       'brake_slip', 'encoder_jump', 'encoder_frozen', 'feedback_dropout', 'sequence_gap',
-       'torque_loss', 'restart')),
-    _f('sim.fault_time', 's', 'onset of the injected fault, sim time', 0.0, 1e6),
-    _f('sim.fault_duration', 's', 'how long the fault lasts (0 = until the end)', 0.0, 1e6),
-    _s('sim.fault_motor', 'motor of an encoder or torque fault', ('m1', 'm2')),
-    _i('sim.fault_ticks', 'counts', 'encoder_jump: size of the jump', -(1 << 30), 1 << 30),
-    _i('sim.fault_periods', '-', 'feedback_dropout: missing samples; sequence_gap: sequence '
-       'jump; restart: samples without feedback while the drive reboots', 1, 1 << 30),
-    _f('sim.fault_delay', 's', 'brake_late: extra engage delay', 0.0, 10.0),
-    _f('sim.fault_holding_torque', 'N*m', 'brake_slip: holding torque at M1 while it lasts',
-       0.0, 1000.0),
 )
-
-SPEC_BY_NAME: dict[str, ParamSpec] = {s.name: s for s in SPECS}
 
 
 # ------------------------------------------------------------------------------------------
@@ -222,7 +193,7 @@ class PlantParams:
     m2_encoder_ticks: int
 
     def replace(self, **changes) -> 'PlantParams':
-        return _replace(self, changes)
+        return SCHEMA.replace(self, changes)
 
 
 @dataclass(frozen=True)
@@ -256,67 +227,15 @@ class DriverParams:
     joint_state_rate: float
 
     def replace(self, **changes) -> 'DriverParams':
-        return _replace(self, changes)
-
-
-@dataclass(frozen=True)
-class SimParams:
-    pacing: str
-    rate: float
-    substeps: int
-    effort_timeout: float
-    lockstep_timeout: float
-    brake_sensed: bool
-    velocity_filter_cutoff: float
-    velocity_noise: float
-    encoder_noise_ticks: int
-    latency_periods: int
-    seed: int
-    scenario: str
-    publish_clock: bool
-    fault: str
-    fault_time: float
-    fault_duration: float
-    fault_motor: str
-    fault_ticks: int
-    fault_periods: int
-    fault_delay: float
-    fault_holding_torque: float
-
-    def replace(self, **changes) -> 'SimParams':
-        return _replace(self, changes)
-
-
-_SECTION_TYPES = {'plant': PlantParams, 'driver': DriverParams, 'sim': SimParams}
-
-
-def _replace(obj, changes):
-    section = next(k for k, v in _SECTION_TYPES.items() if isinstance(obj, v))
-    values = {f'{section}.{f.name}': getattr(obj, f.name) for f in fields(obj)}
-    for key, value in changes.items():
-        name = f'{section}.{key}'
-        if name not in SPEC_BY_NAME:
-            raise ParameterError(f'{name}: unknown parameter')
-        values[name] = validate_value(name, value)
-    _cross_check(values)
-    return type(obj)(**{f.name: values[f'{section}.{f.name}'] for f in fields(obj)})
-
-
-# Consistency of the dataclasses with the schema (cheap; runs at import).
-for _sec, _cls in _SECTION_TYPES.items():
-    _want = {s.key for s in SPECS if s.section == _sec}
-    _have = {f.name for f in fields(_cls)}
-    assert _want == _have, f'params schema and {_cls.__name__} disagree: {_want ^ _have}'
+        return SCHEMA.replace(self, changes)
 
 
 # ------------------------------------------------------------------------------------------
 # Validation
 
-def validate_value(name: str, value: Any) -> Any:
+def check_value(spec: ParamSpec, value: Any) -> Any:
     """Check one value against its spec; return it converted (int -> float where needed)."""
-    spec = SPEC_BY_NAME.get(name)
-    if spec is None:
-        raise ParameterError(f'{name}: unknown parameter')
+    name = spec.name
     if spec.kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f'{name}: expected a number [{spec.unit}], got {value!r}')
@@ -349,7 +268,7 @@ def validate_value(name: str, value: Any) -> Any:
 
 
 def _cross_check(values: Mapping[str, Any]) -> None:
-    """Constraints between keys (only those whose keys are all present)."""
+    """Constraints between plant.* and driver.* keys (only those whose keys are all present)."""
     def has(*names):
         return all(n in values for n in names)
 
@@ -387,24 +306,91 @@ def _cross_check(values: Mapping[str, Any]) -> None:
                              'driver.feedback_timeout')
 
 
-def validate_set(values: Mapping[str, Any], sections: Iterable[str]) -> dict[str, Any]:
-    """Validate a flat {name: value} mapping holding every key of `sections`.
 
-    Unknown keys in those sections, missing keys, wrong types, out-of-range values and
-    inconsistent combinations raise ParameterError naming the key. Keys of other sections are
-    ignored (one file serves the driver and the sim). Returns the converted values of `sections`.
-    """
-    sections = tuple(sections)
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        if name.split('.', 1)[0] not in sections:
-            continue
-        out[name] = validate_value(name, value)
-    for spec in SPECS:
-        if spec.section in sections and spec.name not in out:
-            raise ParameterError(f'{spec.name}: missing ({spec.describe()})')
-    _cross_check(out)
-    return out
+
+# ------------------------------------------------------------------------------------------
+# The schema: specs, the typed section views, the cross-key checks
+
+class Schema:
+    """A set of parameter specs with the dataclass of each section and the checks between keys.
+
+    `extended()` gives a schema with more sections (dsdm_sim_node adds `sim.*`), so every
+    package owns the parameters of its own nodes and the shared ones are defined once."""
+
+    def __init__(self, specs: Iterable[ParamSpec], sections: Mapping[str, type],
+                 cross_checks: Iterable = ()):
+        self.specs: tuple[ParamSpec, ...] = tuple(specs)
+        self.by_name: dict[str, ParamSpec] = {s.name: s for s in self.specs}
+        self.sections: dict[str, type] = dict(sections)
+        self.cross_checks = tuple(cross_checks)
+        # the dataclasses and the specs name the same keys (cheap; checked once)
+        for sec, cls in self.sections.items():
+            want = {s.key for s in self.specs if s.section == sec}
+            have = {f.name for f in fields(cls)}
+            assert want == have, f'params schema and {cls.__name__} disagree: {want ^ have}'
+
+    def extended(self, specs: Iterable[ParamSpec], sections: Mapping[str, type],
+                 cross_checks: Iterable = ()) -> 'Schema':
+        return Schema(self.specs + tuple(specs), {**self.sections, **sections},
+                      self.cross_checks + tuple(cross_checks))
+
+    def section_specs(self, sections: Iterable[str]) -> list[ParamSpec]:
+        sections = tuple(sections)
+        return [s for s in self.specs if s.section in sections]
+
+    def validate_value(self, name: str, value: Any) -> Any:
+        spec = self.by_name.get(name)
+        if spec is None:
+            raise ParameterError(f'{name}: unknown parameter')
+        return check_value(spec, value)
+
+    def cross_check(self, values: Mapping[str, Any]) -> None:
+        for check in self.cross_checks:
+            check(values)
+
+    def validate_set(self, values: Mapping[str, Any], sections: Iterable[str]) -> dict[str, Any]:
+        """Validate a flat {name: value} mapping holding every key of `sections`.
+
+        Unknown keys in those sections, missing keys, wrong types, out-of-range values and
+        inconsistent combinations raise ParameterError naming the key. Keys of other sections
+        are ignored (one file serves the driver and the sim). Returns the converted values of
+        `sections`."""
+        sections = tuple(sections)
+        out: dict[str, Any] = {}
+        for name, value in values.items():
+            if name.split('.', 1)[0] not in sections:
+                continue
+            out[name] = self.validate_value(name, value)
+        for spec in self.specs:
+            if spec.section in sections and spec.name not in out:
+                raise ParameterError(f'{spec.name}: missing ({spec.describe()})')
+        self.cross_check(out)
+        return out
+
+    def load_file(self, path: str, sections: Iterable[str],
+                  overrides: Optional[Mapping[str, Any]] = None) -> dict[str, Any]:
+        """Load and validate `path` for `sections`; `overrides` (flat names) win over the file."""
+        flat = read_parameter_file(path)
+        if overrides:
+            flat.update(overrides)
+        try:
+            return self.validate_set(flat, sections)
+        except ParameterError as e:
+            raise ParameterError(f'{path}: {e}') from None
+
+    def view(self, section: str, values: Mapping[str, Any]):
+        """The typed (frozen dataclass) view of one section of validated values."""
+        cls = self.sections[section]
+        return cls(**{f.name: values[f'{section}.{f.name}'] for f in fields(cls)})
+
+    def replace(self, obj, changes: Mapping[str, Any]):
+        """A copy of a section view with `changes` (keys of that section) validated."""
+        section = next(k for k, v in self.sections.items() if isinstance(obj, v))
+        values = {f'{section}.{f.name}': getattr(obj, f.name) for f in fields(obj)}
+        for key, value in changes.items():
+            values[f'{section}.{key}'] = self.validate_value(f'{section}.{key}', value)
+        self.cross_check(values)
+        return self.view(section, values)
 
 
 # ------------------------------------------------------------------------------------------
@@ -440,18 +426,6 @@ def read_parameter_file(path: str) -> dict[str, Any]:
     return flat
 
 
-def load_parameter_file(path: str, sections: Iterable[str] = ('plant', 'driver', 'sim'),
-                        overrides: Optional[Mapping[str, Any]] = None) -> dict[str, Any]:
-    """Load and validate `path` for `sections`; `overrides` (flat names) win over the file."""
-    flat = read_parameter_file(path)
-    if overrides:
-        flat.update(overrides)
-    try:
-        return validate_set(flat, sections)
-    except ParameterError as e:
-        raise ParameterError(f'{path}: {e}') from None
-
-
 def default_parameter_file() -> str:
     """The installed prototype file, or the source tree's when running from a checkout."""
     try:
@@ -466,23 +440,34 @@ def default_parameter_file() -> str:
     return os.path.normpath(os.path.join(here, '..', '..', 'config', 'dsdm_prototype.yaml'))
 
 
-def _section(cls, section: str, values: Mapping[str, Any]):
-    return cls(**{f.name: values[f'{section}.{f.name}'] for f in fields(cls)})
+
+SCHEMA = Schema(SPECS, {'plant': PlantParams, 'driver': DriverParams}, (_cross_check,))
+SPEC_BY_NAME: dict[str, ParamSpec] = SCHEMA.by_name
+
+
+def validate_value(name: str, value: Any) -> Any:
+    """Check one plant.* or driver.* value (SCHEMA.validate_value)."""
+    return SCHEMA.validate_value(name, value)
+
+
+def validate_set(values: Mapping[str, Any], sections: Iterable[str] = ('plant', 'driver')):
+    return SCHEMA.validate_set(values, sections)
+
+
+def load_parameter_file(path: str, sections: Iterable[str] = ('plant', 'driver'),
+                        overrides: Optional[Mapping[str, Any]] = None) -> dict[str, Any]:
+    return SCHEMA.load_file(path, sections, overrides)
 
 
 def plant_params(values: Mapping[str, Any]) -> PlantParams:
-    return _section(PlantParams, 'plant', values)
+    return SCHEMA.view('plant', values)
 
 
 def driver_params(values: Mapping[str, Any]) -> DriverParams:
-    return _section(DriverParams, 'driver', values)
+    return SCHEMA.view('driver', values)
 
 
-def sim_params(values: Mapping[str, Any]) -> SimParams:
-    return _section(SimParams, 'sim', values)
-
-
-def load_defaults(path: Optional[str] = None):
-    """(PlantParams, DriverParams, SimParams) of the prototype file (or `path`)."""
+def load_defaults(path: Optional[str] = None) -> tuple[PlantParams, DriverParams]:
+    """(PlantParams, DriverParams) of the prototype file (or `path`)."""
     values = load_parameter_file(path or default_parameter_file())
-    return plant_params(values), driver_params(values), sim_params(values)
+    return plant_params(values), driver_params(values)

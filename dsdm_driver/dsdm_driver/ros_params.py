@@ -1,4 +1,4 @@
-"""ROS 2 parameters of the DSDM nodes, declared from the one schema in `params.py`.
+"""ROS 2 parameters of the DSDM nodes, declared from a schema of `params.py`.
 
 `declare_section_parameters` declares every parameter of the given sections with a descriptor
 (description with unit and range, read-only unless the schema says runtime), using the values
@@ -13,7 +13,7 @@ from typing import Any, Iterable, Mapping
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 
-from .params import SPECS, SPEC_BY_NAME, ParameterError, validate_set, validate_value
+from .params import ParameterError, Schema
 
 _TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
           bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING}
@@ -35,26 +35,28 @@ def descriptor(spec) -> ParameterDescriptor:
     return d
 
 
-def declare_section_parameters(node, sections: Iterable[str], defaults: Mapping[str, Any]):
-    """Declare all parameters of `sections`; return the validated {name: value} in force.
+def declare_section_parameters(node, schema: Schema, sections: Iterable[str],
+                               defaults: Mapping[str, Any]):
+    """Declare all parameters of `sections` of `schema`; return the validated {name: value}
+    in force.
 
     Raises ParameterError (naming the key) if an override given on the command line or in a
     --params-file is invalid.
     """
     sections = tuple(sections)
     values = {}
-    for spec in SPECS:
-        if spec.section not in sections:
-            continue
+    for spec in schema.section_specs(sections):
         p = node.declare_parameter(spec.name, defaults[spec.name], descriptor(spec))
         values[spec.name] = p.value
-    return validate_set(values, sections)
+    return schema.validate_set(values, sections)
 
 
 class RuntimeValidator:
     """on_set_parameters callback: validate changes against the schema and the other values."""
 
-    def __init__(self, current: Mapping[str, Any], sections: Iterable[str], on_change=None):
+    def __init__(self, schema: Schema, current: Mapping[str, Any], sections: Iterable[str],
+                 on_change=None):
+        self.schema = schema
         self.current = dict(current)
         self.sections = tuple(sections)
         self.on_change = on_change   # called with the new full {name: value} once accepted
@@ -63,14 +65,14 @@ class RuntimeValidator:
         proposed = dict(self.current)
         try:
             for p in parameters:
-                spec = SPEC_BY_NAME.get(p.name)
+                spec = self.schema.by_name.get(p.name)
                 if spec is None or spec.section not in self.sections:
                     continue  # not ours (use_sim_time, etc.)
                 if not spec.runtime:
                     raise ParameterError(f'{p.name}: read-only at runtime (restart the node, or '
                                          'reconfigure it through its lifecycle)')
-                proposed[p.name] = validate_value(p.name, p.value)
-            proposed = validate_set(proposed, self.sections)
+                proposed[p.name] = self.schema.validate_value(p.name, p.value)
+            proposed = self.schema.validate_set(proposed, self.sections)
         except ParameterError as e:
             return SetParametersResult(successful=False, reason=str(e))
         self.current = proposed

@@ -88,7 +88,7 @@ def main(argv=None) -> int:
     ap.add_argument('--out', default='runs', help='output directory (default runs/)')
     ap.add_argument('--only', nargs='*', default=None, help='run only these scenarios')
     args = ap.parse_args(argv)
-    from dsdm_driver.params import load_defaults
+    from .sim_params import load_defaults
 
     from .scenario import load_scenario
     from .spec_table import format_table, measure_spec_table

@@ -31,9 +31,10 @@ from dataclasses import dataclass, field
 
 import yaml
 
-from dsdm_driver.params import ParameterError, SPEC_BY_NAME, validate_value
+from dsdm_driver.params import ParameterError
 
 from .scenario import ScenarioError, list_scenarios, load_scenario
+from .sim_params import SCHEMA
 
 RECORDED = ('dsdm/command', 'dsdm/state', 'dsdm/hw/feedback', 'dsdm/hw/effort', 'dsdm/sim/truth')
 # [s wall] the driver's feedback_wall_timeout in lockstep runs: longer than the sim's flush at the
@@ -176,7 +177,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         overrides = dict(scenario.command.get('driver', {}) or {})
         overrides.update(driver_overrides or {})
         for k, v in overrides.items():
-            validate_value(k if k.startswith('driver.') else f'driver.{k}', v)
+            SCHEMA.validate_value(k if k.startswith('driver.') else f'driver.{k}', v)
     except (ScenarioError, ParameterError, ExperimentError) as e:
         res.error = str(e)
         return res
@@ -333,11 +334,11 @@ def _parse_override(text: str):
         raise ExperimentError(f'-p {text}: expected KEY:=VALUE')
     k, v = text.split(':=', 1)
     k = k if k.startswith('driver.') else f'driver.{k}'
-    spec = SPEC_BY_NAME.get(k)
+    spec = SCHEMA.by_name.get(k)
     if spec is None:
         raise ExperimentError(f'-p {text}: unknown driver parameter {k}')
     value = yaml.safe_load(v)
-    return k, validate_value(k, value)
+    return k, SCHEMA.validate_value(k, value)
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,7 @@ Pacing (sim.pacing, DESIGN.md §5):
 The effort subscription is polled (ros_io.PolledCallbackGroup, raw CDR), the messages on the 1 kHz
 path are packed with struct (cdr.py); the executor in the main thread only serves parameters.
 
-Parameters: every plant.* and sim.* key of the schema (dsdm_driver/params.py), with defaults from
+Parameters: every plant.* and sim.* key of the schema (sim_params.py), with defaults from
 `params_file` (default: the installed config/dsdm_prototype.yaml); sim.scenario names a file of
 config/scenarios. Runtime changes are validated (sim.effort_timeout, sim.lockstep_timeout).
 """
@@ -44,6 +44,7 @@ from rosgraph_msgs.msg import Clock
 
 from . import cdr
 from . import faults
+from . import sim_params as SP
 from .scenario import load_scenario
 from .sim_core import SimCore
 
@@ -54,7 +55,7 @@ TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-SECTIONS = ('plant', 'sim')
+SECTIONS = SP.SECTIONS
 WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before sample 0
 
 USAGE = """\
@@ -111,11 +112,11 @@ class SimNode(Node):
         self.error_text = ''
         try:
             pf = self.declare_parameter('params_file', P.default_parameter_file()).value
-            defaults = P.load_parameter_file(pf, SECTIONS)
-            values = ros_params.declare_section_parameters(self, SECTIONS, defaults)
+            defaults = SP.SCHEMA.load_file(pf, SECTIONS)
+            values = ros_params.declare_section_parameters(self, SP.SCHEMA, SECTIONS, defaults)
             self.values = values
             self.pp = P.plant_params(values)
-            self.sp = P.sim_params(values)
+            self.sp = SP.sim_params(values)
             self.scenario = load_scenario(self.sp.scenario)
             faults.from_params(self.sp)          # validated here: errors name the parameter
         except P.ParameterError as e:
@@ -132,7 +133,7 @@ class SimNode(Node):
         self.max_steps = steps
         self.lockstep_timeout = self.sp.lockstep_timeout
         self.add_on_set_parameters_callback(
-            ros_params.RuntimeValidator(values, SECTIONS, self._on_params))
+            ros_params.RuntimeValidator(SP.SCHEMA, values, SECTIONS, self._on_params))
         # a deep writer history: the lockstep does not wait for recorders (qos.writer_qos)
         self.pub_fb = self.create_publisher(ActuatorFeedback, 'dsdm/hw/feedback',
                                             writer_qos(HW_QOS))

@@ -25,7 +25,7 @@ import argparse
 import math
 import sys
 
-from dsdm_driver.params import load_defaults
+from .sim_params import load_defaults
 
 from . import environments as envs
 from .plant import Plant

@@ -17,24 +17,18 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import os
-import random
 import struct
 import sys
-from dataclasses import replace
 
 from dsdm_driver import controller as C
-from dsdm_driver.params import load_defaults
 from dsdm_sim_node.faults import Fault
-from dsdm_sim_node.scenario import load_scenario
-from dsdm_sim_node.sim_core import SimCore
+
+from . import closed_loop
+from .schedules import HF, HS, NAN, random_schedule, scenario_schedule
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STORE = os.path.join(os.path.dirname(HERE), 'data', 'trajectories.json')
-PP, DP, SP = load_defaults()
-NAN = math.nan
-HS, HF = 1, 2
 
 # The recorded fields: name -> getter on (controller, output). The names are those of the
 # ControllerOutput of the commit the digests were first taken at; a renamed field keeps its key
@@ -54,125 +48,24 @@ def _canonical(v) -> bytes:
     raise TypeError(f'cannot digest {type(v).__name__}: {v!r}')
 
 
-def scenario_schedule(name):
-    cmd0 = load_scenario(name).command
-
-    def schedule(t):
-        cmd = [cmd0['torque'], cmd0['mode'], cmd0['expected_impulse']]
-        for ch in cmd0['changes']:
-            if ch['time'] <= t + 1e-12:
-                cmd = [ch.get('torque', cmd[0]), ch.get('mode', cmd[1]),
-                       ch.get('expected_impulse', cmd[2])]
-        return tuple(cmd)
-    return schedule
-
-
-def random_schedule(seed, seconds, modes=(HS, HF, HS), bad=False, impulses=False):
-    """Piecewise-constant random commands; `bad` adds rejected (NaN, unknown mode) and clamped
-    ones, `impulses` expected impulses for the preparation controller."""
-    rng = random.Random(seed)
-    segs, t = [], 0.0
-    while t < seconds:
-        tau = rng.uniform(-0.03, 0.03)
-        mode = rng.choice(modes)
-        imp = rng.uniform(-0.02, 0.02) if impulses and rng.random() < 0.5 else NAN
-        if bad:
-            r = rng.random()
-            if r < 0.1:
-                tau = NAN
-            elif r < 0.2:
-                mode = 7
-            elif r < 0.3:
-                tau = rng.choice((-1.0, 1.0))
-        segs.append((t, tau, mode, imp))
-        t += rng.uniform(0.005, 0.15)
-
-    def schedule(t):
-        cur = segs[0]
-        for sg in segs:
-            if sg[0] <= t:
-                cur = sg
-        return cur[1], cur[2], cur[3]
-    return schedule
-
-
-def run_case(scenario, seconds, schedule, faults=(), sim=None, drv=None, clear_at=(),
-             enable=lambda t: True, pacing='feedback', ahead=0.0, mute=None,
-             restart_driver=None, efforts_lost=None):
-    """Lockstep as the nodes run it (see fault_harness); returns {field: digest}, cycles.
-    `ahead` > 0 submits each command stamped `ahead` seconds in the future (queued).
-    mute = (t0, t1): the driver hears no feedback then ("feedback" pacing: it does not run, so
-    nothing answers; "realtime": its loop runs on, without samples). restart_driver = (t_kill,
-    t_start, t_enable): the driver dies, a new one starts, and is enabled later.
-    efforts_lost = (t0, t1): the driver runs, but its efforts do not reach the drive."""
-    sc = load_scenario(scenario)
-    if faults:
-        sc = replace(sc, faults=tuple(sc.faults) + tuple(faults))
-    d = DP.replace(pacing=pacing, **sc.command.get('driver', {}))
-    if drv:
-        d = d.replace(**drv)
-    sp = SP.replace(**sim) if sim else SP
-    core = SimCore(PP, sp, sc)
-    c = C.ShiftController(PP, d)
-    alive = True
+def run_case(**kw):
+    """One case through the closed loop (tools/closed_loop.run): ({field: digest}, cycles)."""
     hashes = {k: hashlib.sha256() for k in FIELDS}
-    hashes['_feedback_status'] = hashlib.sha256()
-    clears = sorted(clear_at)
-    n = 0
-    for _ in range(int(round(seconds * sp.rate))):
-        t = core.plant.t
-        en = enable(t)
-        if restart_driver is not None:
-            t_kill, t_start, t_enable = restart_driver
-            if alive and t_kill - 1e-9 <= t < t_start - 1e-9:
-                alive = False
-            elif not alive and t >= t_start - 1e-9:
-                alive = True
-                c = C.ShiftController(PP, d)
-            en = en and not (t_kill - 1e-9 <= t < t_enable - 1e-9)
-        muted = mute is not None and mute[0] - 1e-9 <= t < mute[1] - 1e-9
-        if not alive or (muted and pacing == 'feedback'):
-            core.sample()
-            core.step(None)
-            hashes['_feedback_status'].update(b'dead')
-            continue
-        if schedule is not None:
-            cmd = schedule(t + ahead)
-            if cmd is not None:
-                c.submit_command(t, t + ahead if ahead else NAN, *cmd)
-        if core.silent or muted:
-            core.sample()
-            effort = None
-            hashes['_feedback_status'].update(b'silent')
-            if muted:
-                o = c.step(t, en)
-                n += 1
-                for k, get in FIELDS.items():
-                    hashes[k].update(_canonical(get(c, o)))
-                effort = (o.sequence, o.m1_torque, o.m2_torque, FIELDS['brake_engage'](c, o),
-                          o.enable)
+    status = hashes['_feedback_status'] = hashlib.sha256()
+    cycles = [0]
+
+    def on_cycle(t, c, o, core):
+        cycles[0] += 1
+        for k, get in FIELDS.items():
+            hashes[k].update(_canonical(get(c, o)))
+
+    def on_event(kind, value):
+        if kind in ('dead', 'silent'):
+            status.update(kind.encode())
         else:
-            a1, v1, a2, v2, br = core.sample()
-            st = c.set_feedback(t, a1, v1, a2, v2, br, core.sensors.brake_sensed,
-                                core.drive_enabled, core.seq)
-            hashes['_feedback_status'].update(_canonical(st) + _canonical(c.held_sample))
-            while clears and clears[0] <= t + 1e-9:
-                clears.pop(0)
-                ok, msg = c.clear_fault(t)
-                hashes['_feedback_status'].update(_canonical(ok) + _canonical(msg))
-            if st == C.FEEDBACK_REJECTED and not c.held_sample:
-                effort = None
-            else:
-                o = c.step(t, en)
-                n += 1
-                for k, get in FIELDS.items():
-                    hashes[k].update(_canonical(get(c, o)))
-                effort = (o.sequence, o.m1_torque, o.m2_torque, FIELDS['brake_engage'](c, o),
-                          o.enable)
-        if efforts_lost is not None and efforts_lost[0] - 1e-9 <= t < efforts_lost[1] - 1e-9:
-            effort = None
-        core.step(effort)
-    return {k: h.hexdigest()[:16] for k, h in hashes.items()}, n
+            status.update(_canonical(value[0]) + _canonical(value[1]))
+    closed_loop.run(on_cycle=on_cycle, on_event=on_event, rows=False, **kw)
+    return {k: h.hexdigest()[:16] for k, h in hashes.items()}, cycles[0]
 
 
 def cases():

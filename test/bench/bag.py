@@ -1,4 +1,4 @@
-"""Benchmark of the recorder at DSDM rates (not a test): `python -m dsdm_driver.bag.bench`.
+"""Benchmark of the recorder at DSDM rates (not a test): `python -m bench.bag` (from test/).
 
 A load process publishes 3 topics at 1 kHz each (dsdm/state State, dsdm/hw/feedback
 ActuatorFeedback, dsdm/hw/effort ActuatorEffort, with the project QoS) on absolute deadlines.
@@ -11,7 +11,7 @@ and for the recorder the bag bytes. Reported: bytes/s, CPU % of one core, CPU µ
 and the recorder/baseline CPU ratio (absolute numbers on these shared 2-core VMs are noise; the
 ratio is what to compare between versions).
 
-    python -m dsdm_driver.bag.bench [--duration S] [--rate HZ] [--json]
+    python -m bench.bag [--duration S] [--rate HZ] [--json]
 `run_benchmark(duration, rate) -> dict` does the same for scripts.
 The sub-commands `publish` and `take` are the two helper processes (also used by the tests).
 """
@@ -27,14 +27,10 @@ import sys
 import tempfile
 import time
 
+from tools import processes as P
+from tools.processes import cpu_seconds as _cpu_seconds
+
 TOPICS = ('dsdm/state', 'dsdm/hw/feedback', 'dsdm/hw/effort')
-
-
-def _cpu_seconds(pid: int) -> float:
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    ticks = os.sysconf('SC_CLK_TCK')
-    return (int(fields[11]) + int(fields[12])) / ticks   # utime + stime
 
 
 # ---- helper process: the load -------------------------------------------------------------
@@ -51,8 +47,8 @@ def publish_main(argv) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
-    from ..pacing import DeadlineLoop
-    from ..qos import HW_QOS, STATE_QOS
+    from dsdm_driver.pacing import DeadlineLoop
+    from dsdm_driver.qos import HW_QOS, STATE_QOS
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = {'now': False}
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__('now', True))
@@ -111,7 +107,7 @@ def take_main(argv) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
-    from ..ros_io import PolledCallbackGroup, Waiter
+    from dsdm_driver.ros_io import PolledCallbackGroup, Waiter
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     stop = {'now': False}
     signal.signal(signal.SIGINT, lambda *_: stop.__setitem__('now', True))
@@ -142,29 +138,19 @@ def take_main(argv) -> int:
 
 # ---- the benchmark ------------------------------------------------------------------------
 
-def _executable(exe: str) -> list[str]:
-    try:
-        from ament_index_python.packages import get_package_prefix
-        path = os.path.join(get_package_prefix('dsdm_driver'), 'lib', 'dsdm_driver', exe)
-        if os.access(path, os.X_OK):
-            return [path]
-    except Exception:  # noqa: BLE001
-        pass
-    return [sys.executable, '-m', f'dsdm_driver.bag.{exe}']
-
-
 def _one_run(kind: str, duration: float, rate: float, workdir: str) -> dict:
     ns = f'/bench_{os.getpid()}_{kind}'
     bag = os.path.join(workdir, f'bench_{kind}')
     if kind == 'record':
-        cmd = _executable('record') + ['-o', bag] + [f'{ns}/{t}' for t in TOPICS]
+        cmd = [P.executable('dsdm_driver', 'record'), '-o', bag] + [f'{ns}/{t}' for t in TOPICS]
     else:
-        cmd = [sys.executable, '-m', 'dsdm_driver.bag.bench', 'take', '--ns', ns]
+        cmd = P.python_module('bench.bag', 'take', '--ns', ns)
     rx = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          start_new_session=True)
-    load = subprocess.Popen([sys.executable, '-m', 'dsdm_driver.bag.bench', 'publish', '--ns',
-                             ns, '--rate', str(rate), '--duration', str(duration)],
-                            stdout=subprocess.PIPE, text=True, start_new_session=True)
+                          start_new_session=True, env=P.env())
+    load = subprocess.Popen(P.python_module('bench.bag', 'publish', '--ns', ns, '--rate', rate,
+                                            '--duration', duration),
+                            stdout=subprocess.PIPE, text=True, start_new_session=True,
+                            env=P.env())
     try:
         line = load.stdout.readline()
         if line.strip() != 'publishing':
@@ -178,16 +164,15 @@ def _one_run(kind: str, duration: float, rate: float, workdir: str) -> dict:
         out, _ = rx.communicate(timeout=30)
     finally:
         for pr in (rx, load):
-            if pr.poll() is None:
-                os.killpg(pr.pid, signal.SIGKILL)
-                pr.wait()
+            P.kill(pr)
+            pr.wait()
     sent = sum(result['sent'].values())
     run = {'sent': sent, 'publisher_overruns': result['overruns'],
            'window_s': t1 - t0, 'cpu_s': c1 - c0,
            'cpu_percent': 100.0 * (c1 - c0) / (t1 - t0),
            'cpu_us_per_message': 1e6 * (c1 - c0) / max(1, sent)}
     if kind == 'record':
-        from .reader import open_bag
+        from dsdm_driver.bag.reader import open_bag
         d = open_bag(bag).describe()
         size = d['bag_size']
         run.update({'recorded': d['message_count'], 'bag_bytes': size,
@@ -218,7 +203,7 @@ def main(argv=None) -> int:
         return publish_main(argv[1:])
     if argv and argv[0] == 'take':
         return take_main(argv[1:])
-    p = argparse.ArgumentParser(prog='python -m dsdm_driver.bag.bench',
+    p = argparse.ArgumentParser(prog='python -m bench.bag',
                                 description='Recorder throughput and CPU at 3 x 1 kHz topics.')
     p.add_argument('--duration', type=float, default=10.0)
     p.add_argument('--rate', type=float, default=1000.0)

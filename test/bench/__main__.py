@@ -1,6 +1,6 @@
 """`make bench`: how close to this machine's own limits the DSDM stack runs.
 
-    python -m dsdm_sim_node.bench [--quick] [--out runs/bench]
+    make bench [BENCH_ARGS=--quick]        (python -m bench [--quick] [--out DIR] from test/)
 
 Every figure is measured in the same run as its baseline (the machines here are shared, 2-core
 and jittery: absolute numbers are noise, ratios are the result):
@@ -25,48 +25,26 @@ import json
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
 
+from tools import processes as P
+from tools.processes import cpu_seconds as _cpu_s
+from tools.processes import executable as _exe
+
+from . import bag as bag_bench
+from . import driver as driver_bench
 from .pingpong import run_pingpong
 from .watchdog import run_watchdog
 
 
-def _exe(package, name):
-    from ament_index_python.packages import get_package_prefix
-    return os.path.join(get_package_prefix(package), 'lib', package, name)
-
-
-def _cpu_s(pid: int) -> float:
-    """User + system CPU of a process and its threads [s]."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    tick = os.sysconf('SC_CLK_TCK')
-    return (int(fields[11]) + int(fields[12])) / tick
-
-
 def _start(args, log):
-    out = open(log, 'wb')
-    p = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                         start_new_session=True)
-    out.close()
-    return p
+    return P.start(args, log)
 
 
-def _stop(p, sig=signal.SIGINT, wait=10.0):
-    if p.poll() is not None:
-        return p.returncode
-    try:
-        os.killpg(p.pid, sig)
-        return p.wait(wait)
-    except (ProcessLookupError, subprocess.TimeoutExpired):
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        return p.wait(5.0)
+def _stop(p):
+    P.reap(p, 10.0)
 
 
 _SIM_LINE = re.compile(r'\[sim\] steps=(\d+) wall=([0-9.]+) rate=([0-9.]+)')
@@ -107,9 +85,8 @@ def io_floor(duration: float, logdir: str) -> dict:
     sim = _start([_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
                   '-p', 'sim.effort_timeout:=10.0'], os.path.join(logdir, 'floor_sim.log'))
     try:
-        r = subprocess.run([sys.executable, '-m', 'dsdm_sim_node.bench.io_floor', '--ns', ns,
-                            '--duration', str(duration)], capture_output=True, text=True,
-                           timeout=duration + 90)
+        r = subprocess.run(P.python_module('bench.io_floor', '--ns', ns, '--duration', duration),
+                           capture_output=True, text=True, timeout=duration + 90, env=P.env())
         line = [x for x in r.stdout.splitlines() if x.startswith('{')]
         if r.returncode != 0 or not line:
             raise RuntimeError(f'io_floor failed: {r.stdout}{r.stderr}')
@@ -209,8 +186,6 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true', help='short runs (smoke test, ~2 min)')
     ap.add_argument('--out', default=os.path.join('runs', 'bench'))
     args = ap.parse_args(argv)
-    from dsdm_driver import bench_driver
-    from dsdm_driver.bag import bench as bag_bench
 
     os.makedirs(args.out, exist_ok=True)
     logdir = os.path.abspath(os.path.join(args.out, 'logs'))
@@ -223,7 +198,7 @@ def main(argv=None) -> int:
     res['pingpong'] = run_pingpong('executor', 2000 if q else 5000)
     step('2/6 driver at 1 kHz real time against the sim, C clock_nanosleep loop alongside '
          f'({10 if q else 30} s)')
-    res['driver'] = bench_driver.run_benchmark(duration=10.0 if q else 30.0, log_dir=logdir)
+    res['driver'] = driver_bench.run_benchmark(duration=10.0 if q else 30.0, log_dir=logdir)
     step('2b/6 rclpy I/O floor: the driver\'s DDS traffic without the driver '
          f'({5 if q else 10} s)')
     res['io_floor'] = io_floor(5.0 if q else 10.0, logdir)

@@ -1,6 +1,6 @@
 """Feedback watchdog in real time: how fast the driver reacts when its drive bridge dies.
 
-    python -m dsdm_sim_node.bench.watchdog [--kills 10] [--feedback-timeout 0.01]
+    python -m bench.watchdog [--kills 10] [--feedback-timeout 0.01]     (from test/)
 
 A realtime driver runs against the realtime sim (the stand-in for a drive bridge). The sim is
 SIGKILLed `--kills` times; each time this measures, from the message stamps (all wall clock on
@@ -26,17 +26,14 @@ import argparse
 import json
 import os
 import re
-import signal
 import statistics
 import subprocess
 import sys
 import threading
 import time
 
-
-def _exe(package, name):
-    from ament_index_python.packages import get_package_prefix
-    return os.path.join(get_package_prefix(package), 'lib', package, name)
+from tools import processes as P
+from tools.processes import executable as _exe
 
 
 def _stamp(msg) -> float:
@@ -123,23 +120,12 @@ def _wait(pred, timeout, poll=0.005):
 
 
 def _start(args, log):
-    with open(log, 'ab') as out:
-        return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+    return P.start(args, log, append=True)
 
 
-def _stop(p, sig=signal.SIGINT, wait=10.0):
-    if p is None or p.poll() is not None:
-        return
-    try:
-        os.killpg(p.pid, sig)
-        p.wait(wait)
-    except (ProcessLookupError, subprocess.TimeoutExpired):
-        try:
-            os.killpg(p.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        p.wait(5.0)
+def _stop(p):
+    if p is not None:
+        P.reap(p, 10.0)
 
 
 PHASE_FAULT = 6
@@ -148,7 +134,6 @@ PHASE_DISABLED = 0
 
 def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = '.',
                  verbose: bool = True) -> dict:
-    os.makedirs(logdir, exist_ok=True)
     os.makedirs(logdir, exist_ok=True)
     ns = f'/bench_wd_{os.getpid()}'
     ros = ['--ros-args', '-r', f'__ns:={ns}']
@@ -193,7 +178,7 @@ def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = 
                 sim = None
                 continue
             n_eff, n_st = len(probe.snapshot()[1]), len(probe.snapshot()[2])
-            os.killpg(sim.pid, signal.SIGKILL)
+            P.kill(sim)
             sim.wait(5)
             t_kill = time.time()
             sim = None
@@ -245,7 +230,7 @@ def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog='python -m dsdm_sim_node.bench.watchdog',
+    ap = argparse.ArgumentParser(prog='python -m bench.watchdog',
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('--kills', type=int, default=10, help='sim kills to measure (default 10)')
     ap.add_argument('--feedback-timeout', type=float, default=0.01,

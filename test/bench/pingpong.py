@@ -7,7 +7,7 @@ process (`pong`) echoes. Two ways of receiving, both plain rclpy:
   waitset   raw subscriptions in a callback group no executor takes from, read through a reusable
             wait set, the bytes echoed as they are: what the sim node and the test responder do.
 
-    python -m dsdm_sim_node.bench.pingpong [--mode executor|waitset|both] [--count N]
+    python -m bench.pingpong [--mode executor|waitset|both] [--count N]
 
 prints round trips/s and the round-trip p50/p99; `run_pingpong()` returns them as a dict (the
 sim benchmark calls it in the same run as its own measurement).
@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import struct
 import subprocess
 import sys
 import time
+
+from tools import processes as P
 
 QOS_DEPTH = 10
 
@@ -85,8 +88,9 @@ def run_pingpong(mode: str = 'executor', count: int = 5000, warmup: int = 500,
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import UInt64
     ns = ns or f'/pingpong_{os.getpid()}_{mode}'
-    child = subprocess.Popen([sys.executable, '-m', 'dsdm_sim_node.bench.pingpong', 'pong',
-                              '--ns', ns, '--mode', mode], stdin=subprocess.DEVNULL)
+    child = subprocess.Popen(P.python_module('bench.pingpong', 'pong', '--ns', ns,
+                                             '--mode', mode), stdin=subprocess.DEVNULL,
+                             start_new_session=True, env=P.env())
     own_init = not rclpy.ok()
     if own_init:
         rclpy.init()
@@ -182,12 +186,7 @@ def run_pingpong(mode: str = 'executor', count: int = 5000, warmup: int = 500,
         node.destroy_node()
         if own_init:
             rclpy.try_shutdown()
-        child.terminate()
-        try:
-            child.wait(5)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait(5)
+        P.reap(child, first=signal.SIGTERM)
     rtts.sort()
     return {'mode': mode, 'round_trips': len(rtts), 'rate': len(rtts) / wall_measured,
             'p50': _percentile(rtts, 0.50), 'p99': _percentile(rtts, 0.99)}
@@ -199,7 +198,7 @@ def format_result(r: dict) -> str:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog='python -m dsdm_sim_node.bench.pingpong',
+    ap = argparse.ArgumentParser(prog='python -m bench.pingpong',
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('role', nargs='?', default='ping', choices=('ping', 'pong'))
     ap.add_argument('--mode', default='both', choices=('executor', 'waitset', 'both'))

@@ -2,8 +2,8 @@
 lockstep rate of the sim node + the test responder against a bare rclpy ping-pong measured in the
 same run (the goal: the pair reaches >= 70 % of the ping-pong's round-trip rate).
 
-    python -m dsdm_sim_node.bench.sim_bench [--steps N] [--pingpong-count N] [--rounds N]
-                                            [--skip-lockstep]
+    python -m bench.sim_bench [--steps N] [--pingpong-count N] [--rounds N] [--skip-lockstep]
+    (from test/)
 
 Needs the workspace environment (`make bench` sets it, with ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST and its own ROS_DOMAIN_ID). Absolute timings are noisy on these VMs: read the ratios.
@@ -14,14 +14,16 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
 
-from dsdm_driver.params import load_defaults
+from dsdm_sim_node import environments as envs
+from dsdm_sim_node.plant import Plant
+from dsdm_sim_node.sim_params import load_defaults
+from tools import processes as P
 
-from .. import environments as envs
-from ..plant import Plant
 from .pingpong import format_result, run_pingpong
 
 
@@ -74,19 +76,13 @@ def _slow(p):
 def lockstep_rate(steps: int, ns: str, timeout: float = 300.0) -> dict:
     """Run the sim node (lockstep, --max-steps) against the test responder; the sim's own
     count of steps per wall second (from its first answered sample to its last)."""
-    from ament_index_python.packages import get_package_prefix
-    exe = os.path.join(get_package_prefix('dsdm_sim_node'), 'lib', 'dsdm_sim_node', 'node')
-    here = os.path.dirname(os.path.realpath(__file__))      # the source tree (symlink-install)
-    responder = os.path.normpath(os.path.join(here, '..', '..', '..', 'test', 'tools',
-                                              'responder.py'))
-    if not os.path.isfile(responder):
-        raise RuntimeError(f'{responder}: the test responder is needed (run from the repository)')
+    exe = P.executable('dsdm_sim_node', 'node')
     sim = subprocess.Popen([exe, '--max-steps', str(steps), '--ros-args', '-r', f'__ns:={ns}'],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            stdin=subprocess.DEVNULL, text=True)
-    resp = subprocess.Popen([sys.executable, responder, '--ns', ns, '--tau1', '0.005'],
+    resp = subprocess.Popen(P.python_module('tools.responder', '--ns', ns, '--tau1', '0.005'),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            stdin=subprocess.DEVNULL)
+                            stdin=subprocess.DEVNULL, env=P.env())
     try:
         try:
             out, _ = sim.communicate(timeout=timeout)
@@ -99,12 +95,7 @@ def lockstep_rate(steps: int, ns: str, timeout: float = 300.0) -> dict:
         if sim.poll() is None:
             sim.kill()
             sim.wait()
-        resp.terminate()
-        try:
-            resp.wait(5)
-        except subprocess.TimeoutExpired:
-            resp.kill()
-            resp.wait()
+        P.reap(resp, first=signal.SIGTERM)
     m = re.search(r'\[sim\] steps=(\d+) wall=([0-9.]+) rate=([0-9.]+)', out)
     if sim.returncode != 0 or not m:
         raise RuntimeError(f'sim node failed (rc {sim.returncode}):\n{out}')
@@ -157,7 +148,7 @@ def run_sim_bench(steps: int = 10000, pingpong_count: int = 5000, rounds: int = 
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog='python -m dsdm_sim_node.bench.sim_bench',
+    ap = argparse.ArgumentParser(prog='python -m bench.sim_bench',
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('--steps', type=int, default=10000, help='lockstep periods (default 10000)')
     ap.add_argument('--pingpong-count', type=int, default=5000)

@@ -1,6 +1,6 @@
 """The rclpy I/O floor of a 1 kHz driver: the same DDS traffic as dsdm_driver, no control.
 
-    python -m dsdm_sim_node.bench.io_floor --ns NS --duration S
+    python -m bench.io_floor --ns NS --duration S      (from test/)
 
 Each period on absolute deadlines (pacing.DeadlineLoop), like the driver's realtime loop: take
 the newest raw feedback (polled, no executor), publish one ActuatorEffort and one State as
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 

@@ -1,1 +1,0 @@
-"""Benchmarks of the sim: `pingpong` (bare rclpy baseline) and `sim_bench` (plant + lockstep)."""

@@ -1,0 +1,300 @@
+"""Benchmark of the driver (not a test): realtime pacing against the sim node for 30 s.
+
+    python -m bench.driver [--duration 30] [--json FILE]      (from test/, after env.sh)
+
+Starts `dsdm_sim_node node` (sim.pacing realtime) and `dsdm_driver node` (driver.pacing
+realtime) in one namespace, and at the same time a C loop on clock_nanosleep(TIMER_ABSTIME) at the
+same rate (written to a temporary directory and compiled with gcc at run time) as the baseline of
+what this machine's scheduler allows. A probe in this process sends commands (a new torque every
+50 ms, HIGH_FORCE so that the effort carries tau_d unchanged) and records the driver's efforts and
+states without an executor. Reports (and returns from `run_benchmark()` as a dict):
+  - achieved mean rate of the driver [Hz] (goal 1000 +- 0.5 %), from the State stream;
+  - fraction of periods > 1.1 ms, driver vs the C baseline in the same run (goal <= 2x);
+  - driver CPU per cycle [us]: the process's CPU time (utime+stime) / cycles (goal <= 150 us);
+  - command -> effort latency p50 / p99 [ms]: effort stamp (when computed) minus command stamp
+    (when sent), both on the system clock, for the first effort carrying each new torque.
+Absolute timings are noise on a shared 2-core VM: read the ratios against the baseline.
+The probe is tools/probe.py (the integration tests' harness).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+from tools import processes as P
+from tools.probe import Probe
+
+__all__ = ['run_benchmark', 'contact_shift_table', 'main']
+
+
+# ------------------------------------------------------------------------------------------------
+C_BASELINE = r'''
+#define _GNU_SOURCE
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+/* clock_nanosleep(TIMER_ABSTIME) loop at RATE Hz for SECONDS, the rule of pacing.DeadlineLoop:
+   next += period; sleep until next; when late by whole periods, skip (and count) them. */
+static long long ns(struct timespec t) { return t.tv_sec * 1000000000LL + t.tv_nsec; }
+int main(int argc, char **argv) {
+    double rate = atof(argv[1]), seconds = atof(argv[2]);
+    long long period = (long long)(1e9 / rate + 0.5), next, now, prev, end, p;
+    long late = 0, cycles = 0, skipped = 0; double sum = 0, mx = 0;
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts); prev = ns(ts);
+    next = prev + period; end = prev + (long long)(seconds * 1e9);
+    while (1) {
+        clock_gettime(CLOCK_MONOTONIC, &ts); now = ns(ts);
+        if (now > next) { long long k = (now - next) / period; skipped += k; next += k * period; }
+        else {
+            ts.tv_sec = next / 1000000000LL; ts.tv_nsec = next % 1000000000LL;
+            while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL)) {}
+        }
+        clock_gettime(CLOCK_MONOTONIC, &ts); now = ns(ts);
+        p = now - prev; prev = now; next += period;
+        if (now >= end) break;
+        cycles++; sum += p; if (p > mx) mx = p;
+        if (p > 1.1e9 / rate) late++;
+    }
+    printf("{\"periods\": %ld, \"late\": %ld, \"skipped\": %ld, \"mean_ns\": %.1f, "
+           "\"max_ns\": %.1f, \"rate_hz\": %.3f}\n", cycles, late, skipped, sum / cycles, mx,
+           cycles / seconds);
+    return 0;
+}
+'''
+
+
+def _compile_baseline(tmp: str) -> str:
+    gcc = shutil.which('gcc') or shutil.which('cc')
+    if gcc is None:
+        raise RuntimeError('gcc not found: the C clock_nanosleep baseline cannot be built')
+    src = os.path.join(tmp, 'baseline.c')
+    exe = os.path.join(tmp, 'baseline')
+    with open(src, 'w') as f:
+        f.write(C_BASELINE)
+    subprocess.run([gcc, '-O2', '-o', exe, src], check=True, capture_output=True)
+    return exe
+
+
+def _pct(v, q):
+    if not v:
+        return math.nan
+    v = sorted(v)
+    return v[min(len(v) - 1, max(0, int(math.ceil(q * len(v))) - 1))]
+
+
+def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str | None = None,
+                  log_dir: str | None = None) -> dict:
+    """Run the benchmark (see module doc); returns the figures as a dict."""
+    import rclpy
+    from dsdm_driver.qos import HW_QOS, STATE_QOS
+    from dsdm_msgs.msg import ActuatorEffort, State
+
+    ns = namespace or f'/bench{os.getpid()}'
+    tmp = tempfile.mkdtemp(prefix='dsdm_bench_')
+    log_dir = log_dir or tmp
+    procs = []
+    own_init = not rclpy.ok()
+    if own_init:
+        rclpy.init()
+    probe = None
+    try:
+        baseline_exe = _compile_baseline(tmp)
+        probe = Probe(ns, {'effort': (ActuatorEffort, 'dsdm/hw/effort', HW_QOS),
+                           'state': (State, 'dsdm/state', STATE_QOS)}, clock_topic='state')
+
+        def start(args, name):
+            p = P.start(args, os.path.join(log_dir, f'{name}.log'))
+            procs.append(p)
+            return p
+
+        sim = start([P.executable('dsdm_sim_node', 'node'), '--ros-args', '-r', f'__ns:={ns}',
+                     '-p', 'sim.pacing:=realtime', '-p', f'sim.rate:={rate}',
+                     # long drive watchdog: no trip while the driver starts up (the sim node
+                     # dies when a start-up trip recovers, as of this writing)
+                     '-p', 'sim.effort_timeout:=10.0'], 'sim')
+        drv = start([P.executable('dsdm_driver', 'node'), '--ros-args', '-r', f'__ns:={ns}',
+                     '-p', 'driver.pacing:=realtime', '-p', f'driver.control_rate:={rate}',
+                     '-p', 'driver.auto_downshift_on_contact:=false',
+                     # the benchmark measures the loop; the realtime sim stalls for tens of ms
+                     # when it first builds a plant configuration, which the default 10 ms
+                     # watchdog would (rightly) call missing feedback
+                     '-p', 'driver.feedback_timeout:=1.0',
+                     '-p', 'driver.feedback_wall_timeout:=1.0'], 'driver')
+        deadline = time.monotonic() + 60.0
+        while probe.cmd_pub.get_subscription_count() == 0 or probe.count('state') == 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError('driver did not come up (see logs in ' + log_dir + ')')
+            if drv.poll() is not None or sim.poll() is not None:
+                raise RuntimeError('a node exited at start-up (see logs in ' + log_dir + ')')
+            time.sleep(0.05)
+        probe.handshake(f'{ns}/dsdm_driver')
+        time.sleep(1.0)   # let discovery settle
+        # HIGH_FORCE: the effort's m2_torque is tau_d itself, which identifies each command
+        # each command stamped when sent, with a torque value of its own
+        levels = [0.001, 0.002, 0.003, 0.004]
+        base = subprocess.Popen([baseline_exe, str(rate), str(duration)], stdout=subprocess.PIPE,
+                                text=True)
+        cpu0 = P.cpu_seconds(drv.pid)
+        sim_cpu0 = P.cpu_seconds(sim.pid)
+        th0 = P.thread_cpu_seconds(drv.pid)
+        n0 = probe.count('state')
+        m0 = time.monotonic()
+        i = 0
+        while base.poll() is None and time.monotonic() - m0 < duration + 30.0:
+            probe.send_command(time.time(), levels[i % len(levels)] * (1.0 + i * 1e-6), 2)
+            i += 1
+            time.sleep(0.05)
+        base_out, _ = base.communicate(timeout=30.0)
+        cpu1 = P.cpu_seconds(drv.pid)
+        sim_cpu1 = P.cpu_seconds(sim.pid)
+        th1 = P.thread_cpu_seconds(drv.pid)
+        n1 = probe.count('state')
+        m1 = time.monotonic()
+        time.sleep(0.2)
+        baseline = json.loads(base_out)
+        # ---- driver figures from the State stream (cycle_period measured by the driver) ----
+        states = probe.received('state')
+        window = [m for r, m in states if m0 * 1e9 <= r <= m1 * 1e9]
+        periods = [m.cycle_period for m in window if m.cycle_period > 0.0]
+        late = sum(1 for p in periods if p > 1.1 / rate)
+        cycles = n1 - n0
+        wall = m1 - m0
+        overruns = window[-1].overruns - window[0].overruns if window else 0
+        # ---- command -> effort latency ----
+        sent = {round(tq, 9): stamp for stamp, tq, _m, _i, _ns in probe.sent}
+        seen = set()
+        lat = []
+        for _r, e in probe.received('effort'):
+            key = round(e.m2_torque, 9)
+            if key in sent and key not in seen and e.enable:
+                seen.add(key)
+                t_eff = e.header.stamp.sec + e.header.stamp.nanosec * 1e-9
+                lat.append(t_eff - sent[key])
+        lat = [x for x in lat if x > -0.001]
+        result = {
+            'driver_faults': sorted({m.fault for m in window if m.fault}),
+            'duration_s': wall,
+            'driver_cycles': cycles,
+            'driver_mean_rate_hz': cycles / wall if wall > 0 else math.nan,
+            'driver_rate_error_pct': 100.0 * (cycles / wall / rate - 1.0) if wall > 0 else
+            math.nan,
+            'driver_overruns': overruns,
+            'driver_late_fraction': late / len(periods) if periods else math.nan,
+            'driver_period_p50_ms': 1e3 * _pct(periods, 0.50),
+            'driver_period_p99_ms': 1e3 * _pct(periods, 0.99),
+            'driver_period_p999_ms': 1e3 * _pct(periods, 0.999),
+            'driver_period_max_ms': 1e3 * max(periods) if periods else math.nan,
+            'baseline_late_fraction': baseline['late'] / max(1, baseline['periods']),
+            'baseline_mean_rate_hz': baseline['rate_hz'],
+            'baseline_skipped_periods': baseline['skipped'],
+            'baseline_period_max_ms': baseline['max_ns'] * 1e-6,
+            'driver_cpu_per_cycle_us': 1e6 * (cpu1 - cpu0) / cycles if cycles else math.nan,
+            'driver_cpu_fraction_of_a_core': (cpu1 - cpu0) / wall if wall > 0 else math.nan,
+            # the sim's cycles are its elapsed periods (its loop runs on its own deadlines)
+            'sim_cpu_per_cycle_us': 1e6 * (sim_cpu1 - sim_cpu0) / (wall * rate) if wall > 0
+            else math.nan,
+            'driver_cpu_per_cycle_by_thread_us': {
+                k: round(1e6 * (v - th0.get(k, 0.0)) / cycles, 1) for k, v in th1.items()
+                if cycles and v - th0.get(k, 0.0) > 0.0},
+            'command_to_effort_latency_p50_ms': 1e3 * _pct(lat, 0.5),
+            'command_to_effort_latency_p99_ms': 1e3 * _pct(lat, 0.99),
+            'latency_samples': len(lat),
+            'compute_time_p50_us': 1e6 * _pct([m.compute_time for m in window], 0.5),
+            'compute_time_p99_us': 1e6 * _pct([m.compute_time for m in window], 0.99),
+        }
+        bl = result['baseline_late_fraction']
+        result['late_fraction_ratio_vs_baseline'] = (result['driver_late_fraction'] / bl
+                                                     if bl > 0 else math.inf)
+        result['driver_rate_vs_baseline_pct'] = 100.0 * (result['driver_mean_rate_hz'] /
+                                                         baseline['rate_hz'] - 1.0)
+        result['goals'] = {
+            'rate_within_0.5pct': abs(result['driver_rate_error_pct']) <= 0.5,
+            'rate_within_0.5pct_of_baseline': abs(result['driver_rate_vs_baseline_pct']) <= 0.5,
+            'late_fraction_le_2x_baseline': result['driver_late_fraction'] <= 2.0 * bl,
+            'cpu_per_cycle_le_150us': result['driver_cpu_per_cycle_us'] <= 150.0,
+        }
+        return result
+    finally:
+        if probe is not None:
+            probe.close()
+        for p in reversed(procs):
+            P.reap(p)
+        if own_init:
+            rclpy.try_shutdown()
+        if log_dir == tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def contact_shift_table(scenarios=('fixed_ground', 'stiff_object', 'compliant_object'),
+                        preparation_gains=(None, 5.0, 20.0, 50.0, 100.0),
+                        sync_gains=(100.0, 300.0, 1000.0), tau_d=0.02, seconds=1.0) -> dict:
+    """True contact -> brake locked [s] of the seed's experiments, in-process against the sim's
+    plant (deterministic, ~0.1 s each), for preparation gains (None = preparation off) and
+    synchronisation gains. {(scenario, 'prep', gain) | (scenario, 'sync', gain): seconds}."""
+    from tools import closed_loop
+
+    def one(name, **drv):
+        first = []
+
+        def on_cycle(t, c, o, core):
+            if not first and core.plant.env.contact:
+                first.append(core.plant.last_contact_time)
+        r = closed_loop.run(name, seconds, lambda t: (tau_d, 1, math.nan), drv=drv,
+                            pacing=closed_loop.DP.pacing, rows=False, on_cycle=on_cycle)
+        return r.core.plant.last_brake_lock_time - (first[0] if first else math.nan)
+
+    out = {}
+    for name in scenarios:
+        for g in preparation_gains:
+            out[(name, 'prep', g)] = one(name, preparation_enabled=g is not None,
+                                         **({'preparation_gain': g} if g else {}))
+        for g in sync_gains:
+            out[(name, 'sync', g)] = one(name, sync_gain=g)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m bench.driver',
+                                 description=__doc__.split('\n\n')[0])
+    ap.add_argument('--duration', type=float, default=30.0, help='seconds (default 30)')
+    ap.add_argument('--rate', type=float, default=1000.0, help='control rate [Hz]')
+    ap.add_argument('--json', help='also write the figures to this file')
+    ap.add_argument('--logs', help='keep the node logs in this directory')
+    ap.add_argument('--gains', action='store_true',
+                    help='only print the in-process table of contact -> engaged times for '
+                         'preparation and synchronisation gains, then exit')
+    args = ap.parse_args(argv)
+    if args.gains:
+        for (name, kind, g), v in contact_shift_table().items():
+            label = 'off' if g is None else f'{g:g} 1/s'
+            print(f'{name:18s} {kind + " gain":10s} {label:>9s}  contact -> engaged '
+                  f'{1e3 * v:6.1f} ms')
+        return 0
+    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
+        print('bench.driver: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (source .setup/env.sh)',
+              file=sys.stderr)
+        return 2
+    if args.logs:
+        os.makedirs(args.logs, exist_ok=True)
+    r = run_benchmark(args.duration, args.rate, log_dir=args.logs)
+    for k, v in r.items():
+        if isinstance(v, float):
+            print(f'{k:36s} {v:.4g}')
+        else:
+            print(f'{k:36s} {v}')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(r, f, indent=2)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Processes that tests and benchmarks start: one way to start, stop and measure them.
+
+Every process runs in its own session (process group), its output goes to a log file, and
+`reap()` stops it and everything in its group: SIGINT (a node publishes its fail-safe and
+flushes), then SIGTERM, then SIGKILL, each after a grace period. Only processes we started are
+signalled, by the PID of their group leader.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+
+TEST_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(TEST_DIR)
+
+
+def executable(package: str, exe: str) -> str:
+    """Resolve an executable exactly as `ros2 run` does: <package prefix>/lib/<package>/<exe>."""
+    from ament_index_python.packages import get_package_prefix
+    return os.path.join(get_package_prefix(package), 'lib', package, exe)
+
+
+def python_module(module: str, *args) -> list[str]:
+    """The command line of `python -m module args` for a module under test/ (bench.*, tools.*);
+    start it with `env()` so that test/ is on its path."""
+    return [sys.executable, '-m', module, *[str(a) for a in args]]
+
+
+def env(extra: dict | None = None) -> dict:
+    """os.environ with test/ on PYTHONPATH (for python_module) and `extra`."""
+    e = dict(os.environ)
+    e['PYTHONPATH'] = TEST_DIR + (os.pathsep + e['PYTHONPATH'] if e.get('PYTHONPATH') else '')
+    if extra:
+        e.update(extra)
+    return e
+
+
+def start(args, log_path: str, extra_env: dict | None = None, append: bool = False,
+          **kw) -> subprocess.Popen:
+    """Start `args` in a new session, stdout and stderr to `log_path` (appended to with
+    `append`), stdin from /dev/null."""
+    with open(log_path, 'ab' if append else 'wb') as out:
+        return subprocess.Popen([str(a) for a in args], stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=env(extra_env),
+                                start_new_session=True, **kw)
+
+
+def reap(p: subprocess.Popen, grace: float = 5.0, first=signal.SIGINT):
+    """Stop a process we started and its process group; returns its exit status."""
+    for sig, wait in ((first, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        if p.poll() is not None:
+            break
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            p.wait(wait)
+        except subprocess.TimeoutExpired:
+            continue
+    # the group may still hold children of the leader
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    if p.poll() is None:
+        p.wait(2.0)
+    return p.returncode
+
+
+def kill(p: subprocess.Popen) -> None:
+    """SIGKILL the group of a process we started (a crash, on purpose)."""
+    try:
+        os.killpg(p.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU of a process and its threads [s] (Linux /proc)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def thread_cpu_seconds(pid: int) -> dict:
+    """{thread name: user + system CPU [s]} of a process's threads (same names summed)."""
+    ticks = os.sysconf('SC_CLK_TCK')
+    out = {}
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{tid}/stat') as f:
+                head, rest = f.read().rsplit(')', 1)
+            name = head.split('(', 1)[1]
+            fields = rest.split()
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks
+        except (OSError, IndexError, ValueError):
+            pass
+    return out
