@@ -186,7 +186,7 @@ def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
     assert b.problems == []
     assert {k: len(v) for k, v in got.items()} == sent
     for name, T, field in zip(names, (State, ActuatorFeedback, ActuatorEffort),
-                              ('feedback_sequence', 'sequence', 'sequence')):
+                              ('feedback_sequence', 'sequence', 'feedback_sequence')):
         msgs = got[name]
         # the load leaves frame_id empty: the uint64 sequence right after the header is at byte
         # 20 of the CDR (4 encapsulation + 8 stamp + 4+1 frame_id, aligned to 8); checked here

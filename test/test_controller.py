@@ -91,7 +91,7 @@ def test_steady_routing_eq_torquerooting():
     s = Script(c, brake=True)
     s.command(0.02, HF)
     o = s.step()
-    assert o.phase == C.PHASE_HIGH_FORCE and o.brake_engage
+    assert o.phase == C.PHASE_HIGH_FORCE and o.brake_requested
     assert (o.m1_torque, o.m2_torque) == (0.0, 0.02)
     assert o.output_torque == pytest.approx(PP.r2 * 0.02)
 
@@ -150,37 +150,37 @@ def test_downshift_and_upshift_sequence_and_timings():
     s.command(0.01, HF)
     t_req = s.t
     o = s.step()
-    assert o.phase == C.PHASE_SYNCHRONIZING and not o.brake_engage
+    assert o.phase == C.PHASE_SYNCHRONIZING and not o.brake_requested
     assert o.m1_velocity_target == 0.0
     # the HF command's tau_d goes to M2 while synchronising (plus the nullspace term)
     assert o.mode_commanded == HF and o.mode == HS
     for _ in range(3):
-        assert not s.step(w1=20.0).brake_engage
+        assert not s.step(w1=20.0).brake_requested
     t_sync = s.t
     o = s.step(w1=5.0)
     o = s.step(w1=4.0)          # the one-period prediction must agree too
-    assert o.phase == C.PHASE_ENGAGING and o.brake_engage
-    assert o.last_sync_duration == pytest.approx(s.t - DT - t_req) or \
-        o.last_sync_duration == pytest.approx(t_sync + DT - t_req)
+    assert o.phase == C.PHASE_ENGAGING and o.brake_requested
+    assert c.counters.last_sync_duration == pytest.approx(s.t - DT - t_req) or \
+        c.counters.last_sync_duration == pytest.approx(t_sync + DT - t_req)
     for _ in range(5):
         assert s.step(w1=1.0).phase == C.PHASE_ENGAGING
     t_eng = s.t
     o = s.step(w1=0.0, brake=True)
     assert o.phase == C.PHASE_HIGH_FORCE and o.mode == HF
-    assert o.last_shift_duration == pytest.approx(t_eng - t_req)
+    assert c.counters.last_shift_duration == pytest.approx(t_eng - t_req)
     assert (o.m1_torque, o.m2_torque) == (0.0, 0.01)
-    assert o.shift_count == 1 and o.downshift_count == 1
+    assert c.counters.shift_count == 1 and c.counters.downshift_count == 1
     # up-shift: release at once
     s.command(0.003, HS)
     t_rel = s.t
     o = s.step()
-    assert o.phase == C.PHASE_RELEASING and not o.brake_engage
+    assert o.phase == C.PHASE_RELEASING and not o.brake_requested
     assert math.isnan(o.m1_velocity_target) and o.output_torque == 0.0
     for _ in range(3):
         assert s.step().phase == C.PHASE_RELEASING
     o = s.step(brake=False)
-    assert o.phase == C.PHASE_HIGH_SPEED and o.shift_count == 2
-    assert o.last_release_duration == pytest.approx(s.t - DT - t_rel)
+    assert o.phase == C.PHASE_HIGH_SPEED and c.counters.shift_count == 2
+    assert c.counters.last_release_duration == pytest.approx(s.t - DT - t_rel)
     assert o.m1_torque == pytest.approx(0.003, abs=2e-5)
 
 
@@ -213,10 +213,10 @@ def test_brake_request_is_withdrawn_when_m1_speeds_up_while_engaging():
     s.command(0.0, HF)
     assert s.step().phase == C.PHASE_ENGAGING
     o = s.step(w1=12.0)
-    assert o.phase == C.PHASE_SYNCHRONIZING and not o.brake_engage and o.resyncs == 1
+    assert o.phase == C.PHASE_SYNCHRONIZING and not o.brake_requested and c.counters.resyncs == 1
     o = s.step(w1=3.0)
     o = s.step(w1=2.0)
-    assert o.phase == C.PHASE_ENGAGING and o.brake_engage
+    assert o.phase == C.PHASE_ENGAGING and o.brake_requested
 
 
 def test_abort_downshift_when_hs_is_commanded_again():
@@ -228,7 +228,7 @@ def test_abort_downshift_when_hs_is_commanded_again():
     assert s.step().phase == C.PHASE_SYNCHRONIZING
     s.command(0.0, HS)
     o = s.step()
-    assert o.phase == C.PHASE_HIGH_SPEED and o.aborted_shifts == 1 and not o.brake_engage
+    assert o.phase == C.PHASE_HIGH_SPEED and c.counters.aborted_shifts == 1 and not o.brake_requested
 
 
 # ---- fail-safe, faults, watchdogs ---------------------------------------------------------------
@@ -238,15 +238,15 @@ def test_disabled_is_fail_safe_even_with_m1_turning():
     s.command(0.05, HS)
     o = s.step(enable=False)
     assert o.phase == C.PHASE_DISABLED
-    assert (o.m1_torque, o.m2_torque, o.enable, o.brake_engage) == (0.0, 0.0, False, True)
+    assert (o.m1_torque, o.m2_torque, o.torque_enabled, o.brake_requested) == (0.0, 0.0, False, True)
     o = s.step(enable=True)
-    assert o.phase == C.PHASE_HIGH_SPEED and o.enable    # brake not engaged -> released -> HS
+    assert o.phase == C.PHASE_HIGH_SPEED and o.torque_enabled    # brake not engaged -> released -> HS
 
 
 def test_no_feedback_yet_is_disabled_not_a_fault():
     c = ctrl()
     o = c.step(0.0, True)
-    assert o.phase == C.PHASE_DISABLED and not o.enable and o.brake_engage
+    assert o.phase == C.PHASE_DISABLED and not o.torque_enabled and o.brake_requested
     o = c.step(5.0, True)
     assert o.phase == C.PHASE_DISABLED and o.fault == ''
 
@@ -266,7 +266,7 @@ def test_feedback_watchdog_faults_and_clear_fault_needs_feedback_back():
     s.t = round(s.t + DP.feedback_timeout, 9)
     o = s.step(feedback=False)
     assert o.phase == C.PHASE_FAULT and 'feedback' in o.fault
-    assert (o.m1_torque, o.m2_torque, o.enable, o.brake_engage) == (0.0, 0.0, False, True)
+    assert (o.m1_torque, o.m2_torque, o.torque_enabled, o.brake_requested) == (0.0, 0.0, False, True)
     assert o.torque_commanded == 0.0
     ok, msg = c.clear_fault(s.t)
     assert not ok and 'missing' in msg
@@ -277,7 +277,7 @@ def test_feedback_watchdog_faults_and_clear_fault_needs_feedback_back():
     ok, msg = c.clear_fault(s.t)
     assert ok and 'feedback' in msg
     o = s.step()
-    assert o.phase == C.PHASE_HIGH_SPEED and o.fault == '' and o.faults == 1
+    assert o.phase == C.PHASE_HIGH_SPEED and o.fault == '' and c.counters.faults == 1
 
 
 def test_feedback_gap_is_a_fault_only_with_stamp_time():
@@ -329,18 +329,18 @@ def test_sync_timeout_policy(policy):
     assert o.phase == C.PHASE_SYNCHRONIZING
     for _ in range(int(0.05 / DT)):
         o = s.step()
-        assert not o.brake_engage
+        assert not o.brake_requested
     o = s.step()
-    assert o.sync_timeouts == 1
+    assert c.counters.sync_timeouts == 1
     if policy == 'fault':
         assert o.phase == C.PHASE_FAULT and 'sync timeout' in o.fault
-        assert o.brake_engage and not o.enable          # the fail-safe may close it now
+        assert o.brake_requested and not o.torque_enabled          # the fail-safe may close it now
         return
-    assert o.phase == C.PHASE_HIGH_SPEED and not o.brake_engage and o.fault == ''
+    assert o.phase == C.PHASE_HIGH_SPEED and not o.brake_requested and o.fault == ''
     for _ in range(100):                                 # no retry while HF stays commanded
         o = s.step()
         assert o.phase == C.PHASE_HIGH_SPEED and o.m2_torque == pytest.approx(
-            o.m2_torque) and o.sync_timeouts == 1
+            o.m2_torque) and c.counters.sync_timeouts == 1
     assert o.mode_commanded == HF and o.mode == HS     # reported
     s.command(0.0, HS)
     s.step()
@@ -370,10 +370,10 @@ def test_duplicate_and_out_of_order_feedback():
     assert c.set_feedback(0.001, NAN, 0, 0, 0, False, True, True, 6) == C.FEEDBACK_REJECTED
     assert c.set_feedback(0.001, 0, math.inf, 0, 0, False, True, True, 6) == C.FEEDBACK_REJECTED
     assert c.set_feedback(0.001, 0, 0, 0, 0, False, True, True, 6) == C.FEEDBACK_ACCEPTED
-    o = c.step(0.001, True)
-    assert o.rejected_feedback == 3 and o.duplicate_feedback == 1
+    c.step(0.001, True)
+    assert c.counters.rejected_feedback == 3 and c.counters.duplicate_feedback == 1
     # in a fail-safe phase a restarted plant (sequence from 0) is accepted
-    o = c.step(0.001, False)
+    c.step(0.001, False)
     assert c.set_feedback(0.002, 0, 0, 0, 0, False, True, True, 0) == C.FEEDBACK_ACCEPTED
 
 
@@ -388,12 +388,12 @@ def test_command_filter_rejects_and_clamps():
         assert s.command(torque, mode) == C.COMMAND_REJECTED
         o = s.step()
         assert o.torque_commanded == 0.01 and o.mode_commanded == HS
-    assert o.rejected_commands == 6
+    assert c.counters.rejected_commands == 6
     assert s.command(1e9, HS) == C.COMMAND_CLAMPED
     assert s.step().torque_commanded == DP.m1_torque_limit
     assert s.command(-1e9, HF) == C.COMMAND_CLAMPED
     o = s.step()
-    assert o.torque_commanded == -DP.m2_torque_limit and o.clamped_commands == 2
+    assert o.torque_commanded == -DP.m2_torque_limit and c.counters.clamped_commands == 2
     assert s.command(0.0, HS, impulse=1e9) == C.COMMAND_CLAMPED      # w1_d beyond no-load
     assert abs(M.preparation_setpoint(c.filter.expected_impulse)) <= PP.m1_no_load_speed
     assert s.command(0.0, HS, at=s.t + 100.0) == C.COMMAND_REJECTED   # clock mismatch
@@ -413,7 +413,8 @@ def test_future_commands_apply_at_their_stamp_in_order():
     for i in range(C.COMMAND_QUEUE_SIZE + 3):
         s.command(0.001 * (i % 5), HS, at=s.t + 1.0 + i * 0.01)
     assert c.filter.queued == C.COMMAND_QUEUE_SIZE
-    assert s.step().command_queue_overflows == 3
+    s.step()
+    assert c.counters.command_queue_overflows == 3
 
 
 # ---- saturation ---------------------------------------------------------------------------------
@@ -469,11 +470,11 @@ def test_brake_never_requested_while_m1_turns_closed_loop(scenario, seconds):
     prev = {'req': True}
 
     def record(t, o, core):
-        if o.brake_engage and o.phase not in (C.PHASE_FAULT, C.PHASE_DISABLED):
+        if o.brake_requested and o.phase not in (C.PHASE_FAULT, C.PHASE_DISABLED):
             if not prev['req'] or o.phase == C.PHASE_ENGAGING:
                 if abs(o.m1_velocity) >= DP.w_eps:
                     bad.append((t, o.phase, o.m1_velocity))
-        prev['req'] = o.brake_engage
+        prev['req'] = o.brake_requested
         if core.plant.last_lock is not None and core.plant.last_lock[0] >= t:
             w1_minus = core.plant.last_lock[3]
             if abs(w1_minus) >= DP.w_eps:
@@ -494,7 +495,7 @@ def test_brake_invariant_under_random_commands():
             DP.m2_torque_limit
     c, core = closed_loop('free_motion', 3.0, schedule, record=record)
     assert not bad
-    assert c.out.downshift_count >= 3 and c.out.upshift_count >= 3
+    assert c.counters.downshift_count >= 3 and c.counters.upshift_count >= 3
 
 
 # ---- contact-triggered shifts in closed loop (the integration tests repeat them over DDS) -------
@@ -509,7 +510,7 @@ def test_contact_shift_within_30_ms_in_process(scenario):
     c2, core2 = closed_loop(scenario, 0.5, constant(0.02), record=record)
     assert core.plant.last_brake_lock_time == core2.plant.last_brake_lock_time  # deterministic
     assert core2.plant.last_brake_lock_time - first['contact'] <= 0.030
-    assert c2.out.phase == C.PHASE_HIGH_FORCE and c2.out.auto_downshifts == 1
+    assert c2.out.phase == C.PHASE_HIGH_FORCE and c2.counters.auto_downshifts == 1
 
 
 def test_auto_downshift_latches_hf_until_the_commanded_mode_changes():
@@ -528,7 +529,7 @@ def test_auto_downshift_latches_hf_until_the_commanded_mode_changes():
 
 def test_no_contact_detection_in_free_motion():
     c, core = closed_loop('free_motion', 1.0, constant(0.01))
-    assert c.out.contacts_detected == 0 and c.out.phase == C.PHASE_HIGH_SPEED
+    assert c.counters.contacts_detected == 0 and c.out.phase == C.PHASE_HIGH_SPEED
 
 
 # ---- the contact detector on synthetic encoder data ---------------------------------------------

@@ -249,52 +249,6 @@ def test_bad_parameter_file_refuses_to_configure_and_names_the_key(tmp_path, pat
     assert 'Traceback' not in r.stdout + r.stderr
 
 
-def test_cdr_packers_match_rclpy_serialization():
-    """conversions.py packs/unpacks the 1 kHz messages with struct: same values as rclpy."""
-    import random
-    from rclpy.serialization import deserialize_message, serialize_message
-    from dsdm_driver import controller as C
-    from dsdm_driver import conversions as cv
-    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
-    rng = random.Random(3)
-    c = C.ShiftController(PP, DP)
-    for i in range(50):
-        c.set_feedback(i * 1e-3, rng.uniform(-9, 9), rng.uniform(-500, 500), rng.uniform(-9, 9),
-                       rng.uniform(-500, 500), rng.random() < 0.5, True, True, i)
-        c.submit_command(i * 1e-3, NAN, rng.uniform(-0.03, 0.03), rng.choice([HS, HF]))
-        o = c.step(i * 1e-3, rng.random() < 0.9)
-        o.fault = rng.choice(['', 'x', 'feedback gap é', 'y' * 37])
-        stamp = rng.randrange(0, (2**31 - 1) * 10**9)          # int32 seconds
-        m = deserialize_message(cv.pack_state(o, stamp, 1e-3, 2e-5, i), State)
-        assert cv.stamp_to_ns(m.header.stamp) == stamp and m.header.frame_id == ''
-        for f in ('mode', 'mode_commanded', 'phase', 'shift_count', 'rejected_commands',
-                  'clamped_commands', 'rejected_feedback', 'command_stale', 'contact_detected',
-                  'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity',
-                  'm1_torque', 'm2_torque', 'output_torque', 'torque_commanded', 'fault'):
-            want, got = getattr(o, f), getattr(m, f)
-            assert got == want or (want != want and got != got), f
-        assert (m.feedback_sequence, m.enabled, m.brake_engaged, m.brake_requested,
-                m.overruns) == (o.sequence, o.enable, o.brake_engaged, o.brake_engage, i)
-        e = deserialize_message(cv.pack_effort(o, stamp), ActuatorEffort)
-        assert (e.sequence, e.m1_torque, e.m2_torque, e.brake_engage, e.enable) == \
-            (o.sequence, o.m1_torque, o.m2_torque, o.brake_engage, o.enable)
-        f = ActuatorFeedback(sequence=i, m1_position=rng.uniform(-9, 9),
-                             m1_velocity=rng.uniform(-9, 9), m2_position=1.5, m2_velocity=-2.5,
-                             brake_engaged=rng.random() < 0.5, brake_sensed=True,
-                             drive_enabled=rng.random() < 0.5)
-        f.header.frame_id = rng.choice(['', 'a', 'frame_12345'])
-        f.header.stamp.sec, f.header.stamp.nanosec = 7, 123
-        u = cv.unpack_feedback(serialize_message(f))
-        assert u == (7 * 10**9 + 123, f.sequence, f.m1_position, f.m1_velocity, f.m2_position,
-                     f.m2_velocity, f.brake_engaged, f.brake_sensed, f.drive_enabled)
-    f = cv.pack_failsafe_effort(9, 10**9)
-    e = deserialize_message(f, ActuatorEffort)
-    assert (e.sequence, e.m1_torque, e.m2_torque, e.brake_engage, e.enable) == \
-        (9, 0.0, 0.0, True, False)
-    assert cv.unpack_feedback(b'\x00\x01\x00\x00') is None
-    assert cv.unpack_feedback(b'\x01\x00' + bytes(60)) is None   # big endian: refused
-
-
 # ------------------------------------------------------------------------------------------------
 # The seed's three contact experiments: from rest in HS, constant tau_d, contact-triggered shift.
 TAU_D = 0.02
@@ -447,7 +401,7 @@ def test_bad_commands_during_motion_are_rejected_or_clamped(pair_factory):
     assert clamped and clamped[0].torque_commanded == pytest.approx(DP.m1_torque_limit)
     # the drive got torques it can apply (the driver's envelope = the drive's)
     for s in states:
-        if s.enabled and s.phase == PHASE_HS:
+        if s.torque_enabled and s.phase == PHASE_HS:
             assert saturate_motor_torque(s.m1_torque, s.m1_velocity, PP.m1_stall_torque,
                                          PP.m1_no_load_speed) == pytest.approx(s.m1_torque)
 
@@ -548,11 +502,11 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     # ~/enable false -> fail-safe; true -> running again
     r = pr.call(SetBool, f'{ns}/dsdm_driver/enable', SetBool.Request(data=False))
     assert r.success
-    wait_for(lambda: any(not e.enable and e.brake_engage and e.m1_torque == 0.0
+    wait_for(lambda: any(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0
                          for e in pr.last('effort', 20)), 5, what='fail-safe efforts')
     assert pr.call(SetBool, f'{ns}/dsdm_driver/enable', SetBool.Request(data=True)).success
     _running_in_hs(pr, ns)
-    assert pr.last('effort')[0].enable
+    assert pr.last('effort')[0].torque_enabled
     # kill the sim
     assert pr.last('state')[0].phase != PHASE_FAULT, pr.last('state')
     n_state = pr.count('state')
@@ -575,13 +529,13 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     last_fb = _stamp(fb[-1])
     assert last_fb <= t_kill + 0.001
     efforts = pr.messages('effort')
-    failsafe = next(e for e in efforts if _stamp(e) > last_fb and not e.enable)
+    failsafe = next(e for e in efforts if _stamp(e) > last_fb and not e.torque_enabled)
     _report(record_property, fault_after_silence=silence,
             probe_last_feedback_to_failsafe=_stamp(failsafe) - last_fb)
     assert FB_TIMEOUT_RT <= silence <= FB_TIMEOUT_RT + FAULT_SLACK_RT
-    assert failsafe.brake_engage and failsafe.m1_torque == 0.0 and failsafe.m2_torque == 0.0
+    assert failsafe.brake_requested and failsafe.m1_torque == 0.0 and failsafe.m2_torque == 0.0
     later = [e for e in efforts if _stamp(e) > _stamp(failsafe)]
-    assert later and all(not e.enable and e.brake_engage and e.m1_torque == 0.0 and
+    assert later and all(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0 and
                          e.m2_torque == 0.0 for e in later)
     # clear refused while the feedback is missing
     r = pr.call(Trigger, f'{ns}/dsdm_driver/clear_fault', Trigger.Request())
@@ -601,12 +555,12 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     assert r.success, r.message
     wait_for(lambda: pr.last('state')[0].phase not in (PHASE_FAULT, PHASE_DISABLED), 5,
              what='running after clear_fault')
-    assert pr.last('effort')[0].enable
+    assert pr.last('effort')[0].torque_enabled
     # lifecycle deactivate: the fail-safe goes out at once
     from lifecycle_msgs.msg import Transition
     n_eff = pr.count('effort')
     assert pair.change_state(Transition.TRANSITION_DEACTIVATE)
-    wait_for(lambda: any(not e.enable and e.brake_engage
+    wait_for(lambda: any(not e.torque_enabled and e.brake_requested
                          for e in pr.messages('effort', n_eff)), 2,
              what='fail-safe effort after deactivate')
     pr.stop_playing()

@@ -18,7 +18,7 @@ from tools.closed_loop import DP, PP, SP, Fault, constant, run, scenario_schedul
 T = 1.0 / SP.rate
 CSS = scenario_schedule('constant_speed_shift')       # 1 rad/s in HS, HF asked for at 0.3 s
 T_SHIFT = 0.3
-FS, HOLD = C.REACTION_FAILSAFE, C.REACTION_HOLD
+FS, HOLD = C.REACTION_FAIL_SAFE, C.REACTION_M2_HOLDS
 
 
 def _fault_row(r):
@@ -36,7 +36,7 @@ def _report(**kw):
 
 
 def _no_illegal(r):
-    assert r.ctrl.out.illegal_transitions == 0
+    assert r.ctrl.counters.illegal_transitions == 0
     for t, a, b in r.transitions:
         assert b in C.TRANSITIONS[a], (t, a, b)
 
@@ -81,15 +81,15 @@ def test_late_brake(delay, faults):
     beyond it, the brake-not-engaged fault (HOLD), then a smooth late lock."""
     r = run('constant_speed_shift', 0.5, CSS, [Fault('brake_late', 0.25, delay=delay)],
             clear_at=[0.45])
-    o = r.ctrl.out
+    n = r.ctrl.counters
     lock = r.core.plant.last_lock
     assert lock is not None and abs(lock[3]) < DP.w_eps
     t_req = r.first(lambda x: x.phase == C.PHASE_ENGAGING).t
     assert lock[0] - t_req == pytest.approx(PP.brake_engage_delay + delay, abs=1.5 * T)
     if not faults:
-        assert o.faults == 0 and o.last_shift_duration == pytest.approx(
+        assert n.faults == 0 and n.last_shift_duration == pytest.approx(
             PP.brake_engage_delay + delay, abs=2 * T)
-        _report(shift=o.last_shift_duration)
+        _report(shift=n.last_shift_duration)
     else:
         f = _fault_row(r)
         assert f.reaction == HOLD and f.t - t_req <= DP.engage_timeout + 2 * T
@@ -139,10 +139,10 @@ def test_brake_slip_under_load_faults_and_the_hold_stops_it():
 def test_encoder_glitch_is_rejected_and_held():
     r = run('constant_speed_shift', 0.25, CSS,
             [Fault('encoder_jump', 0.2, motor='m1', ticks=500, duration=T)])
-    o = r.ctrl.out
+    n = r.ctrl.counters
     g = r.at(0.2)
     assert g.answered and g.held == 1 and g.rejected == 1 and g.phase == C.PHASE_HIGH_SPEED
-    assert o.implausible_samples == 1 and o.faults == 0 and o.encoder_rebases == 0
+    assert n.implausible_samples == 1 and n.faults == 0 and n.encoder_rebases == 0
     prev = r.at(0.199)
     assert (g.m1_torque, g.m2_torque) == pytest.approx((prev.m1_torque, prev.m2_torque),
                                                        abs=2e-4)
@@ -151,8 +151,8 @@ def test_encoder_glitch_is_rejected_and_held():
 def test_persistent_encoder_jump_is_rebased():
     r = run('constant_speed_shift', 0.25, CSS, [Fault('encoder_jump', 0.2, motor='m2',
                                                       ticks=-300)])
-    o = r.ctrl.out
-    assert o.implausible_samples == 1 and o.encoder_rebases == 1 and o.faults == 0
+    n = r.ctrl.counters
+    assert n.implausible_samples == 1 and n.encoder_rebases == 1 and n.faults == 0
     # the output angle carries the offset (-300 counts of M2 / R2), the velocity does not
     off = r.at(0.21).output_position - r.at(0.21).true_qo
     assert off == pytest.approx(-300 * 2 * math.pi / PP.m2_encoder_ticks / PP.r2, abs=1e-3)
@@ -191,11 +191,11 @@ def test_lost_samples(kind, periods):
     no fault. More: FAULT (fail-safe) at the first sample after the gap."""
     r = run('constant_speed_shift', 0.3, CSS, [Fault(kind, 0.2, periods=periods)],
             clear_at=[0.25])
-    o = r.ctrl.out
-    assert o.lost_samples == periods
+    n = r.ctrl.counters
+    assert n.lost_samples == periods
     f = _fault_row(r)
     if periods <= DP.max_missing_samples:
-        assert f is None and o.faults == 0
+        assert f is None and n.faults == 0
         return
     last = r.first(lambda x: x.answered and x.t >= 0.2 - 1e-9)   # first answer after the gap
     assert f is last and 'lost' in f.fault and _failsafe(f) and f.reaction == FS
@@ -215,7 +215,7 @@ def test_drive_restart_is_detected_and_recovered():
     f = _fault_row(r)
     assert f.t == pytest.approx(0.2 + 20 * T, abs=1e-9)
     assert 'restarted' in f.fault and _failsafe(f) and not f.drive_enabled
-    assert r.ctrl.out.feedback_restarts == 1
+    assert r.ctrl.counters.feedback_restarts == 1
     assert all(not x.answered for x in r.rows if 0.2 - 1e-9 <= x.t < f.t - 1e-9)
     back = r.first(lambda x: x.phase not in (C.PHASE_FAULT, C.PHASE_DISABLED), after=0.3)
     assert back.t == pytest.approx(0.3) and back.phase == C.PHASE_HIGH_FORCE
@@ -235,8 +235,8 @@ def test_driver_restart_while_the_plant_moves_comes_up_disabled_with_the_brake_e
     trip = r.core.watchdog_trips
     assert trip == 1
     on = r.at(0.3)
-    assert on.phase == C.PHASE_HIGH_FORCE and on.enable and r.ctrl.out.faults == 0
-    assert r.ctrl.out.illegal_transitions == 0
+    assert on.phase == C.PHASE_HIGH_FORCE and on.enable and r.ctrl.counters.faults == 0
+    assert r.ctrl.counters.illegal_transitions == 0
 
 
 @pytest.mark.parametrize('motor', ['m1', 'm2'])
@@ -265,7 +265,7 @@ def test_torque_residual_is_quiet_without_faults():
                               ('constant_speed_shift', CSS, 0.8)):
         for sim in ({}, {'encoder_noise_ticks': 1, 'seed': 3}, {'velocity_noise': 5.0}):
             r = run(scen, secs, sched, sim=sim)
-            assert r.ctrl.out.faults == 0, (scen, sim, r.ctrl.out.fault)
+            assert r.ctrl.counters.faults == 0, (scen, sim, r.ctrl.out.fault)
 
 
 # ---- fault descriptions -----------------------------------------------------------------------

@@ -82,7 +82,7 @@ def test_encoder_glitch_held_and_dropout_faults_then_clear(pair_factory, tmp_pat
     # the glitch: rejected, counted, answered (an effort carries its sequence), no fault
     g = next(s for s in states if abs(_stamp(s) - t_glitch) < 1e-6)
     assert g.rejected_feedback == 1 and g.phase == PHASE_HS and g.fault == ''
-    assert g.feedback_sequence in {e.sequence for e in efforts}
+    assert g.feedback_sequence in {e.feedback_sequence for e in efforts}
     # nobody made the sim wait (later, the ~/clear_fault call wakes the loop, which may then
     # re-send its last effort: counted late by the sim, harmless)
     assert next(m for m in truth if _stamp(m) >= t_drop - 1e-6).late_efforts == 0
@@ -92,13 +92,13 @@ def test_encoder_glitch_held_and_dropout_faults_then_clear(pair_factory, tmp_pat
     assert f.fault.startswith('lost 3 feedback sample')
     first = next(s for s in states if s.phase == PHASE_FAULT)
     assert _stamp(first) == pytest.approx(t_drop + 3 * T, abs=1e-6)
-    assert not first.enabled and first.brake_requested
+    assert not first.torque_enabled and first.brake_requested
     # recovery after ~/clear_fault; until then the fail-safe
     after = [s for s in states if _stamp(s) > _stamp(first) and s.phase not in
              (PHASE_FAULT, PHASE_DISABLED)]
     fe = [e for e in efforts if _stamp(first) - 1e-9 <= _stamp(e) < _stamp(after[0]) - 1e-9]
-    assert fe and all(not e.enable and e.brake_engage for e in fe)
-    assert after and after[-1].enabled and after[-1].fault == ''
+    assert fe and all(not e.torque_enabled and e.brake_requested for e in fe)
+    assert after and after[-1].torque_enabled and after[-1].fault == ''
     print(f'  dropout detected {1e3 * (_stamp(first) - (t_drop - T)):.1f} ms after the last '
           f'sample; recovered at {_stamp(after[0]):.3f} s')
 
@@ -129,7 +129,7 @@ def test_drive_restart_and_sequence_gap_over_dds(pair_factory, tmp_path):
     assert first.feedback_sequence == 0                 # the restarted drive's first sample
     resumed = next(s for s in states if _stamp(s) > _stamp(first) and s.phase not in
                    (PHASE_FAULT, PHASE_DISABLED))
-    assert resumed.phase == PHASE_HF and resumed.enabled
+    assert resumed.phase == PHASE_HF and resumed.torque_enabled
     gap = next(s for s in states if _stamp(s) >= t_gap - 1e-6 and s.phase == PHASE_FAULT)
     assert _stamp(gap) == pytest.approx(t_gap, abs=1e-6)
     print(f'  restart detected at its first sample ({1e3 * (_stamp(first) - t_restart):.0f} '
@@ -153,9 +153,9 @@ def test_brake_that_does_not_engage_m2_holds_over_dds(pair_factory):
     from dsdm_sim_node.sim_params import load_defaults
     _, dp, _ = load_defaults()
     assert dp.engage_timeout - 1e-6 <= _stamp(f) - _stamp(req) <= dp.engage_timeout + 0.002
-    assert 'not engaged' in f.fault and f.enabled and f.brake_requested
+    assert 'not engaged' in f.fault and f.torque_enabled and f.brake_requested
     held = [e for e in efforts if _stamp(e) > _stamp(f)]
-    assert held and all(e.enable and e.brake_engage for e in held)
+    assert held and all(e.torque_enabled and e.brake_requested for e in held)
     assert not any(m.brake_engaged for m in truth if _stamp(m) >= t_hf)   # it never closed
     at_fault = next(m for m in truth if _stamp(m) >= _stamp(f) - 1e-9)
     # M2 holds: the output slows down (M1-limited without the brake, ~9 rad/s^2 on the HF
@@ -200,12 +200,12 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     efforts = pr.messages('effort', n_eff)
     truth = [m for m in pr.messages('truth') if _stamp(m) > t_dead]
     _limits_ok(efforts)
-    first_on = next(e for e in efforts if e.enable)
+    first_on = next(e for e in efforts if e.torque_enabled)
     before = [e for e in efforts if _stamp(e) < _stamp(first_on)]
-    assert len(before) >= 200 and all(not e.enable and e.brake_engage and e.m1_torque == 0.0
+    assert len(before) >= 200 and all(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0
                                       and e.m2_torque == 0.0 for e in before)
     assert all(m.brake_engaged for m in truth if _stamp(m) >= _stamp(before[0]))
-    assert s.fault == '' and s.enabled and s.phase == PHASE_HF
+    assert s.fault == '' and s.torque_enabled and s.phase == PHASE_HF
     trip = next(m for m in truth if m.watchdog_tripped)
     log = pair.procs.log(pair.driver)
     assert 'stays off until ~/enable true' in log, log

@@ -107,7 +107,7 @@ def _contact_run(scenario, sim):
     bad = [x for x in r.rows if x.brake_request and x.phase not in (C.PHASE_DISABLED,
            C.PHASE_FAULT, C.PHASE_HIGH_FORCE) and abs(x.m1_velocity) >= DP.w_eps]
     return dict(c2hf=lock - t_contact, edges=edges, detect=detect - t_contact, bad=len(bad),
-                fault=r.ctrl.out.fault, resyncs=r.ctrl.out.resyncs,
+                fault=r.ctrl.out.fault, resyncs=r.ctrl.counters.resyncs,
                 w1_at_lock=r.core.plant.last_lock[3])
 
 
@@ -146,12 +146,12 @@ def test_constant_speed_shift_without_preparation_does_not_chatter(noise):
     for seed in (1, 2, 3):
         r = run('constant_speed_shift', 0.55, scenario_schedule('constant_speed_shift'),
                 sim=dict(NOISES[noise], seed=seed), drv={'preparation_enabled': False})
-        o = r.ctrl.out
+        o, n = r.ctrl.out, r.ctrl.counters
         edges = sum(1 for a, b in zip(r.rows, r.rows[1:]) if a.brake_request != b.brake_request)
-        shifts.append(round(1e3 * o.last_shift_duration, 1))
-        assert o.fault == '' and o.downshift_count == 1, o.fault
-        assert edges == 1 and o.resyncs == 0, (noise, seed, edges)
-        assert o.last_shift_duration <= 0.040
+        shifts.append(round(1e3 * n.last_shift_duration, 1))
+        assert o.fault == '' and n.downshift_count == 1, o.fault
+        assert edges == 1 and n.resyncs == 0, (noise, seed, edges)
+        assert n.last_shift_duration <= 0.040
     print(f'  constant_speed_shift prep off {noise}: shift {shifts} ms')
 
 
@@ -159,9 +159,9 @@ def test_no_false_faults_under_noise_and_random_commands():
     schedule = random_schedule(seed=7, seconds=3.0)
     for sim in ({'encoder_noise_ticks': 1}, {'velocity_noise': 5.0}):
         r = run('free_motion', 3.0, schedule, sim=dict(sim, seed=2))
-        o = r.ctrl.out
-        assert o.faults == 0 and o.illegal_transitions == 0, o.fault
-        assert o.downshift_count >= 3 and o.upshift_count >= 3
+        o, n = r.ctrl.out, r.ctrl.counters
+        assert n.faults == 0 and n.illegal_transitions == 0, o.fault
+        assert n.downshift_count >= 3 and n.upshift_count >= 3
         for x in r.rows:
             assert abs(x.m1_torque) <= DP.m1_torque_limit and abs(x.m2_torque) <= \
                 DP.m2_torque_limit

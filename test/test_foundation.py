@@ -25,7 +25,7 @@ def test_help_resolved_like_ros2run(package, exe):
 def test_constants_follow_design_conventions():
     from dsdm_msgs.msg import Command, State
     assert Command.MODE_HIGH_SPEED == 1 and Command.MODE_HIGH_FORCE == 2
-    assert State.MODE_HIGH_SPEED == 1 and State.MODE_HIGH_FORCE == 2
+    assert not hasattr(State, 'MODE_HIGH_SPEED')           # one home: Command.MODE_*
     phases = {n: getattr(State, n) for n in dir(State) if n.startswith('PHASE_')}
     assert phases == {'PHASE_DISABLED': 0, 'PHASE_HIGH_SPEED': 1, 'PHASE_HIGH_FORCE': 2,
                       'PHASE_SYNCHRONIZING': 3, 'PHASE_ENGAGING': 4, 'PHASE_RELEASING': 5,

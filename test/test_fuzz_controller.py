@@ -86,8 +86,8 @@ drivers = st.sampled_from([
     {'auto_downshift_on_contact': False}, {'encoder_noise_ticks': 0},
     {'pacing': 'feedback'}, {'pacing': 'feedback', 'max_missing_samples': 0},
     # short timeouts, so that 26-cycle sequences reach the brake and sync faults too
-    {'engage_timeout': 0.016}, {'engage_timeout': 0.016, 'sync_timeout': 0.005,
-                                'sync_timeout_policy': 'fault'},
+    {'engage_timeout': 0.016}, {'engage_timeout': 0.016, 'pacing': 'feedback'},
+    {'engage_timeout': 0.016, 'sync_timeout': 0.005, 'sync_timeout_policy': 'fault'},
 ])
 
 _counter = {'sequences': 0}
@@ -158,19 +158,19 @@ def test_controller_invariants_hold_for_any_input(seq, drv):
         assert abs(o.m1_torque) <= DP.m1_torque_limit * (1 + 1e-12)
         assert abs(o.m2_torque) <= DP.m2_torque_limit * (1 + 1e-12)
         assert math.isfinite(o.torque_commanded)
-        if not o.enable:
-            assert o.m1_torque == 0.0 and o.m2_torque == 0.0 and o.brake_engage
+        if not o.torque_enabled:
+            assert o.m1_torque == 0.0 and o.m2_torque == 0.0 and o.brake_requested
         # the brake invariant (the driver's own estimate and belief)
-        if o.brake_engage and not o.brake_engaged and o.phase not in (C.PHASE_DISABLED,
+        if o.brake_requested and not o.brake_engaged and o.phase not in (C.PHASE_DISABLED,
                                                                       C.PHASE_FAULT):
             assert abs(o.m1_velocity) < c.drv.w_eps, (o.phase, o.m1_velocity)
         assert o.phase in C.TRANSITIONS
         if o.fault_reaction:
             reactions.add(o.fault_reaction)
-        if o.fault_reaction == C.REACTION_HOLD and o.phase == C.PHASE_FAULT:
-            assert o.enable and o.brake_engage            # "M2 holds": torque on, brake asked
+        if o.fault_reaction == C.REACTION_M2_HOLDS and o.phase == C.PHASE_FAULT:
+            assert o.torque_enabled and o.brake_requested            # "M2 holds": torque on, brake asked
     assert not bad, bad
-    assert c.out.illegal_transitions == 0
+    assert c.counters.illegal_transitions == 0
     for ph in {b for _t, _a, b in _seen}:
         _visited[ph] = _visited.get(ph, 0) + 1
     for r in reactions:
@@ -186,5 +186,5 @@ def test_the_fuzz_ran_enough_sequences():
     # the generator reaches every phase and both fault reactions, often
     for ph in C.TRANSITIONS:
         assert _visited.get(ph, 0) >= 50, (C.PHASE_NAMES[ph], _visited)
-    assert _reactions.get(C.REACTION_FAILSAFE, 0) >= 50
-    assert _reactions.get(C.REACTION_HOLD, 0) >= 50
+    assert _reactions.get(C.REACTION_FAIL_SAFE, 0) >= 50
+    assert _reactions.get(C.REACTION_M2_HOLDS, 0) >= 50

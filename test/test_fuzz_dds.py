@@ -42,7 +42,15 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
     from tools.probe import Probe
     from dsdm_sim_node.sim_params import load_defaults
     from dsdm_driver.qos import HW_QOS
-    from dsdm_sim_node import cdr
+    from dsdm_driver.cdr import EFFORT, FEEDBACK
+
+    def unpack_effort(b):
+        got = EFFORT.unpack(b)
+        return None if got is None else got[1]
+
+    def pack_feedback(sec, nsec, seq, p1, w1, p2, w2, brake, sensed, drive):
+        return FEEDBACK.pack(sec * 1_000_000_000 + nsec, (seq, p1, w1, p2, w2, brake, sensed,
+                                                          drive, math.nan, math.nan))
     _, dp, _ = load_defaults()
     rng = random.Random(7)
     rclpy.init()
@@ -59,12 +67,12 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
         answered = {}
 
         def efforts_for(seq):
-            return [b for _, b in pr.raw['effort'] if cdr.unpack_effort(b) and
-                    cdr.unpack_effort(b)[0] == seq]
+            return [b for _, b in pr.raw['effort'] if unpack_effort(b) and
+                    unpack_effort(b)[0] == seq]
 
         def send_feedback(seq, stamp, values, flags, wait=True):
             sec, nsec = stamp
-            data = cdr.pack_feedback(sec, nsec, seq, *values, *flags)
+            data = pack_feedback(sec, nsec, seq, *values, *flags)
             n0 = pr.count('effort')
             fb_pub.publish(data)
             if wait:
@@ -137,7 +145,7 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
         last_seq = 2**62 + 12345
         deadline = time.monotonic() + 10.0
         while not efforts_for(last_seq) and time.monotonic() < deadline:
-            fb_pub.publish(cdr.pack_feedback(5, 0, last_seq, 0.0, 0.0, 0.0, 0.0, True, True,
+            fb_pub.publish(pack_feedback(5, 0, last_seq, 0.0, 0.0, 0.0, 0.0, True, True,
                                              True))
             time.sleep(0.05)
             last_seq += 1
@@ -148,7 +156,7 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
         # every effort ever published: finite, within limits, zero torque when disabled
         checked = 0
         for _, b in pr.raw['effort']:
-            e = cdr.unpack_effort(b)
+            e = unpack_effort(b)
             assert e is not None
             _seq, t1, t2, brake, enable = e
             assert math.isfinite(t1) and math.isfinite(t2), e

@@ -124,3 +124,47 @@ def test_real_publisher_messages_arrive_in_order():
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def test_a_publisher_destroyed_while_its_publish_is_blocked_goes_only_after_it(monkeypatch):
+    """The teardown hazard: the sender thread is inside a publish blocked in DDS (here: held
+    before the real ctypes call) when teardown destroys the publisher. The publish holds the
+    publisher's handle, so the destruction waits for it: the publish still succeeds on a live
+    rcl publisher (before the guard, the handle was destroyed under it: the rcl call got a
+    dead publisher, the fallback raised InvalidHandle in the sender thread)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import UInt32
+
+    from dsdm_driver import ros_io
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('output_sender_destroy_test', context=ctx)
+    errors = []
+    monkeypatch.setattr(threading, 'excepthook', lambda args: errors.append(args.exc_value))
+    try:
+        pub = node.create_publisher(UInt32, 'sender_test/destroyed', 10)
+        OutputSender(pub).stop()                   # makes sure the ctypes path exists
+        real = ros_io._gil_free_publish
+        assert real is not None, 'librcl not found: nothing to test'
+        entered, release, results = threading.Event(), threading.Event(), []
+
+        def blocked_in_dds(p, data):
+            entered.set()
+            release.wait(10.0)
+            results.append(real(p, data))
+            return results[-1]
+        monkeypatch.setattr(ros_io, '_gil_free_publish', blocked_in_dds)
+        tx = OutputSender(pub)
+        tx.submit(serialize_message(UInt32(data=7)))
+        assert entered.wait(5.0)
+        node.destroy_publisher(pub)                # teardown, while the publish is blocked
+        release.set()
+        assert tx.stop(5.0)
+        assert results == [True], 'the publish ran on a destroyed publisher'
+        assert tx.sent == {pub: 1} and tx.dropped == 0 and not errors, errors
+        with pytest.raises(rclpy.exceptions.InvalidHandle):
+            with pub.handle:                       # and it is gone now
+                pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

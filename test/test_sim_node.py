@@ -1,7 +1,7 @@
 """The sim node (issue 3) as a real process over DDS: lockstep with a minimal responder is
 bit-identical run to run, the effort watchdog, NaN efforts, realtime pacing, --help, and clean
-errors for bad parameters. Plus the struct-packed CDR against rclpy's serializer, and the
-commander's argument errors and start-up settle."""
+errors for bad parameters. Plus the commander's argument errors and start-up settle. (The CDR
+of the 1 kHz messages: test_cdr.py.)"""
 import math
 import os
 import subprocess
@@ -14,37 +14,6 @@ import pytest
 from conftest import REPO, executable, wait_for
 
 RESPONDER = os.path.join(REPO, 'test', 'tools', 'responder.py')
-
-
-# ---- CDR (no processes) ----------------------------------------------------------------------
-def test_struct_cdr_matches_rclpy_serialization():
-    from rclpy.serialization import deserialize_message, serialize_message
-    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
-    from rosgraph_msgs.msg import Clock
-    from dsdm_sim_node import cdr
-    fb = cdr.pack_feedback(3, 4, 5, 0.5, -1.5, 2.5, -3.5, True, False, True, math.nan, 1.25)
-    m = deserialize_message(fb, ActuatorFeedback)
-    assert (m.header.stamp.sec, m.header.stamp.nanosec, m.sequence) == (3, 4, 5)
-    assert (m.m1_position, m.m1_velocity, m.m2_position, m.m2_velocity) == (0.5, -1.5, 2.5, -3.5)
-    assert (m.brake_engaged, m.brake_sensed, m.drive_enabled) == (True, False, True)
-    assert math.isnan(m.m1_current) and m.m2_current == 1.25
-    assert len(fb) == len(serialize_message(m))
-    assert cdr.unpack_feedback(serialize_message(m))[2:7] == (5, 0.5, -1.5, 2.5, -3.5)
-    vals = [7, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, True, False, True, False, -2.0, 0.3, 0.0,
-            0.01, 0.02, math.nan, True, 1, 2, 3, 4, 9.5]
-    t = deserialize_message(cdr.pack_truth(1, 2, *vals), SimTruth)
-    fields = list(SimTruth.get_fields_and_field_types())[1:]
-    for name, v in zip(fields, vals):
-        got = getattr(t, name)
-        assert (math.isnan(got) and math.isnan(v)) if isinstance(v, float) and math.isnan(v) \
-            else got == v, name
-    e = ActuatorEffort(sequence=11, m1_torque=0.25, m2_torque=-0.5, brake_engage=True,
-                       enable=False)
-    e.header.frame_id = 'some frame'
-    assert cdr.unpack_effort(serialize_message(e)) == (11, 0.25, -0.5, True, False)
-    assert deserialize_message(cdr.pack_effort(1, 2, 11, 0.25, -0.5, True, False),
-                               ActuatorEffort).m2_torque == -0.5
-    assert deserialize_message(cdr.pack_clock(9, 10), Clock).clock.nanosec == 10
 
 
 # ---- helpers ------------------------------------------------------------------------------------
@@ -156,7 +125,7 @@ def test_lockstep_is_bit_identical_on_two_runs(procs, ros_node, namespace):
         rec, log = _run_lockstep(procs, ros_node, f'{namespace}_{k}', 5000, params, resp)
         runs.append(rec.data)
         msgs = rec.messages()
-        assert [m.sequence for m in msgs] == list(range(5001)), log
+        assert [m.feedback_sequence for m in msgs] == list(range(5001)), log
         assert _stamp(msgs[-1]) == pytest.approx(5.0, abs=1e-9)
         assert 'steps=5000' in log
     assert runs[0] == runs[1]
@@ -174,7 +143,7 @@ def test_effort_watchdog_zero_torque_and_brake(procs, ros_node, namespace):
                              ['sim.lockstep_timeout:=0.005'],
                              ['--tau1', '0.01', '--answer-count', '100'])
     msgs = rec.messages()
-    assert [m.sequence for m in msgs] == list(range(301))
+    assert [m.feedback_sequence for m in msgs] == list(range(301))
     # the last answer was to sample 99: applied over [0.099, 0.100] s of sim time
     t_last = 0.099
     tripped = [m for m in msgs if m.watchdog_tripped]
@@ -198,7 +167,7 @@ def test_nan_efforts_are_zero_torque_and_counted(procs, ros_node, namespace):
                              ['--tau1', '0.01', '--nan-every', '10'])
     msgs = rec.messages()
     assert msgs[-1].bad_efforts == 20
-    by_seq = {m.sequence: m for m in msgs}
+    by_seq = {m.feedback_sequence: m for m in msgs}
     # the 10th answer (to sample 9) carried the NaN: the period 9 -> 10 had no M1 torque
     assert by_seq[10].m1_torque_applied == 0.0 and by_seq[11].m1_torque_applied > 0.0
     assert 'bad 20' in log

@@ -1,38 +1,67 @@
 """The one place where the driver turns ROS messages into plain values and back.
 
-The controller (controller.py) and the detector (contact.py) only see floats, ints and bools;
-driver_node.py only moves messages. Every field mapping between them lives here, so a change in a
-message is a change in this file only.
-
-On the 1 kHz path (ActuatorFeedback in, ActuatorEffort and State out) the messages are CDR bytes
-packed and unpacked with `struct` (XCDR1, little endian, the layout of dsdm_msgs/msg/*.msg with
-an empty frame_id): filling a generated rclpy message and converting it to C costs tens of
-microseconds per message in Python, struct about one, and `Publisher.publish(bytes)` and raw
-subscriptions move the bytes as they are. test_driver_node checks every packer against
-rclpy.serialization. (dsdm_sim_node has its own module for the sim's side of the same topics.)
+The controller (controller.py and its parts) only sees floats, ints and bools; driver_node.py
+and control_loop.py only move messages. Every field mapping between them lives here, and it is
+by name: the effort's fields are ControllerOutput attributes of the same names, and State's
+fields come by name from the ControllerOutput, the Counters record or the loop's
+self-measurement (`LoopFigures`) - checked at import, so a field added to State.msg without a
+source fails at start-up, naming it. On the 1 kHz path the messages are CDR bytes (cdr.py).
 """
 from __future__ import annotations
 
-import math
-import struct
+from operator import attrgetter
 
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from .cdr import EFFORT, FEEDBACK, NS_PER_S, STATE, Codec
+from .controller import ControllerOutput, ShiftController
+from .counters import Counters
 
-from .controller import PHASE_NAMES, PHASE_FAULT, ControllerOutput, ShiftController
+__all__ = ['EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource', 'stamp_to_ns',
+           'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback', 'feedback_to_controller',
+           'command_to_controller', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
+           'fill_joint_state', 'feedback_sequence', 'feedback_drive']
 
-NS_PER_S = 1_000_000_000
+class LoopFigures:
+    """The control loop's self-measurement of the cycle, as State carries it."""
 
-__all__ = ['stamp_to_ns', 'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback',
-           'feedback_to_controller', 'command_to_controller', 'pack_effort',
-           'pack_failsafe_effort', 'pack_state', 'fill_joint_state', 'diagnostic_status']
+    __slots__ = ('cycle_period', 'compute_time', 'overruns')
 
-_ENCAP_LE = b'\x00\x01\x00\x00'
-# header = stamp (int32 sec, uint32 nanosec) + frame_id '' (uint32 length 1, NUL); the pads
-# align each field to its size relative to the payload (after the 4-byte encapsulation)
-_EFFORT = struct.Struct('<4siII1s3xQ2d2?')
-_STATE = struct.Struct('<4siII1s3xQ3B3?2x9d?7x2d4I?7x2dII')
-_FEEDBACK_BODY = struct.Struct('<Q4d3?')
-_FB_HEAD = struct.Struct('<iII')
+    def __init__(self):
+        self.cycle_period = 0.0     # [s] since the previous cycle started
+        self.compute_time = 0.0     # [s] computing and publishing this cycle
+        self.overruns = 0           # missed periods (realtime pacing) since start
+
+
+class StateSource:
+    """What one State message is made of: the controller's output and counters, the loop's
+    figures."""
+
+    __slots__ = ('out', 'counters', 'loop')
+
+    def __init__(self, ctrl: ShiftController, loop: LoopFigures):
+        self.out, self.counters, self.loop = ctrl.out, ctrl.counters, loop
+
+
+def _paths(codec: Codec, sources: dict) -> list[str]:
+    """The dotted source path of every field of `codec` ({prefix: names it offers})."""
+    out = []
+    for name in codec.fields:
+        src = next((prefix for prefix, names in sources.items() if name in names), None)
+        if src is None:
+            raise TypeError(f'{codec.type_name}.{name}: no ControllerOutput, Counters or loop '
+                            'field of that name (conversions.py)')
+        out.append(f'{src}.{name}' if src else name)
+    return out
+
+
+_EFFORT_VALUES = attrgetter(*_paths(EFFORT, {'': ControllerOutput.__slots__}))
+_STATE_VALUES = attrgetter(*_paths(STATE, {'out': ControllerOutput.__slots__,
+                                           'counters': Counters.__slots__,
+                                           'loop': LoopFigures.__slots__}))
+# the index of each feedback value the controller takes, by name
+_FB = {name: i for i, name in enumerate(FEEDBACK.fields)}
+_FB_SEQ, _FB_Q1, _FB_W1, _FB_Q2, _FB_W2, _FB_BRAKE, _FB_SENSED, _FB_DRIVE = (
+    _FB[n] for n in ('sequence', 'm1_position', 'm1_velocity', 'm2_position', 'm2_velocity',
+                     'brake_engaged', 'brake_sensed', 'drive_enabled'))
 
 
 def stamp_to_ns(stamp) -> int:
@@ -52,21 +81,27 @@ def set_stamp_ns(stamp, ns: int) -> None:
 
 
 def unpack_feedback(data: bytes):
-    """Serialized dsdm_msgs/ActuatorFeedback -> (stamp_ns, sequence, m1_position, m1_velocity,
-    m2_position, m2_velocity, brake_engaged, brake_sensed, drive_enabled), whatever its
+    """Serialized ActuatorFeedback -> (stamp_ns, values in FEEDBACK.fields order), whatever its
     frame_id; None if it is not little-endian CDR or is too short."""
-    if len(data) < 16 or data[:2] != b'\x00\x01':
-        return None
-    sec, nsec, n = _FB_HEAD.unpack_from(data, 4)
-    start = 4 + ((12 + n + 7) & ~7)          # the uint64 after the string, 8-aligned
-    if len(data) < start + _FEEDBACK_BODY.size:
-        return None
-    return (sec * NS_PER_S + nsec,) + _FEEDBACK_BODY.unpack_from(data, start)
+    got = FEEDBACK.unpack(data)
+    return None if got is None else (got[0], got[1])
+
+
+def feedback_sequence(fb) -> int:
+    return fb[1][_FB_SEQ]
+
+
+def feedback_drive(fb):
+    """(w1, w2, drive_enabled) of unpack_feedback() values."""
+    v = fb[1]
+    return v[_FB_W1], v[_FB_W2], v[_FB_DRIVE]
 
 
 def feedback_to_controller(ctrl: ShiftController, t: float, fb) -> int:
     """unpack_feedback() values -> ShiftController.set_feedback at controller time t."""
-    return ctrl.set_feedback(t, fb[2], fb[3], fb[4], fb[5], fb[6], fb[7], fb[8], fb[1])
+    v = fb[1]
+    return ctrl.set_feedback(t, v[_FB_Q1], v[_FB_W1], v[_FB_Q2], v[_FB_W2], v[_FB_BRAKE],
+                             v[_FB_SENSED], v[_FB_DRIVE], v[_FB_SEQ])
 
 
 def command_to_controller(ctrl: ShiftController, t_now: float, t_effect: float, msg) -> int:
@@ -76,40 +111,37 @@ def command_to_controller(ctrl: ShiftController, t_now: float, t_effect: float, 
 
 
 def pack_effort(out: ControllerOutput, stamp_ns: int) -> bytes:
-    """ControllerOutput -> serialized dsdm_msgs/ActuatorEffort."""
-    sec, nsec = divmod(stamp_ns, NS_PER_S)
-    return _EFFORT.pack(_ENCAP_LE, sec, nsec, 1, b'\x00', out.sequence, out.m1_torque,
-                        out.m2_torque, out.brake_engage, out.enable)
+    """ControllerOutput -> serialized ActuatorEffort (its fields by name)."""
+    return EFFORT.pack(stamp_ns, _EFFORT_VALUES(out))
 
 
 def pack_failsafe_effort(sequence: int, stamp_ns: int) -> bytes:
-    """The fail-safe effort: zero torque, drive disabled, brake engaged."""
-    sec, nsec = divmod(stamp_ns, NS_PER_S)
-    return _EFFORT.pack(_ENCAP_LE, sec, nsec, 1, b'\x00', sequence, 0.0, 0.0, True, False)
+    """The fail-safe effort: zero torque, torque disabled, brake requested."""
+    return EFFORT.pack(stamp_ns, EFFORT.ordered(feedback_sequence=sequence, m1_torque=0.0,
+                                                m2_torque=0.0, brake_requested=True,
+                                                torque_enabled=False))
 
 
-_fault_cache = ['', b'\x00']
+class _TextCache:
+    """The fault text's bytes, encoded once per distinct text (not once per cycle)."""
+
+    __slots__ = ('text', 'raw')
+
+    def __init__(self):
+        self.text, self.raw = '', b''
+
+    def __call__(self, text: str) -> bytes:
+        if text is not self.text:
+            self.text, self.raw = text, text.encode('utf-8', 'replace')
+        return self.raw
 
 
-def pack_state(out: ControllerOutput, stamp_ns: int, cycle_period: float, compute_time: float,
-               overruns: int) -> bytes:
-    """ControllerOutput (+ the loop's self-measurement) -> serialized dsdm_msgs/State."""
-    sec, nsec = divmod(stamp_ns, NS_PER_S)
-    fault = out.fault
-    if fault is not _fault_cache[0]:
-        _fault_cache[0] = fault
-        _fault_cache[1] = fault.encode('utf-8', 'replace') + b'\x00'
-    fb = _fault_cache[1]
-    return _STATE.pack(
-        _ENCAP_LE, sec, nsec, 1, b'\x00', out.sequence,
-        out.mode, out.mode_commanded, out.phase, out.enable, out.brake_engaged,
-        out.brake_engage,
-        out.output_position, out.output_velocity, out.m1_velocity, out.m2_velocity,
-        out.m1_velocity_target, out.m1_torque, out.m2_torque, out.output_torque,
-        out.torque_commanded, out.contact_detected,
-        out.last_shift_duration, out.last_sync_duration,
-        out.shift_count, out.rejected_commands, out.clamped_commands, out.rejected_feedback,
-        out.command_stale, cycle_period, compute_time, overruns, len(fb)) + fb
+_fault_text = _TextCache()
+
+
+def pack_state(src: StateSource, stamp_ns: int) -> bytes:
+    """Serialized State of one cycle (its fields by name from `src`)."""
+    return STATE.pack(stamp_ns, _STATE_VALUES(src), _fault_text(src.out.fault))
 
 
 def fill_joint_state(msg, out: ControllerOutput, stamp_ns: int) -> None:
@@ -121,46 +153,3 @@ def fill_joint_state(msg, out: ControllerOutput, stamp_ns: int) -> None:
     msg.velocity = [w if w == w else 0.0]
     msg.effort = [out.output_torque]
 
-
-def _fmt(v) -> str:
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, float):
-        return 'nan' if math.isnan(v) else f'{v:.6g}'
-    return str(v)
-
-
-def diagnostic_status(name: str, hardware_id: str, values: dict) -> DiagnosticStatus:
-    """The 1 Hz diagnostics (a plain dict of figures) -> diagnostic_msgs/DiagnosticStatus.
-
-    Level: ERROR in a fault or when the control loop does not run, WARN when commands are stale,
-    inputs were rejected in the last second or periods were missed, else OK."""
-    phase = values.get('phase', 0)
-    problems = []
-    level = DiagnosticStatus.OK
-    if phase == PHASE_FAULT:
-        level = DiagnosticStatus.ERROR
-        problems.append(f"fault: {values.get('fault', '')}")
-    elif not values.get('loop_running', False):
-        level = DiagnosticStatus.ERROR
-        problems.append('control loop not running')
-    for key, text in (('new_rejected_commands', 'rejected commands'),
-                      ('new_rejected_feedback', 'rejected feedback'),
-                      ('new_overruns', 'missed periods'),
-                      ('new_sync_timeouts', 'sync timeouts')):
-        if values.get(key, 0):
-            problems.append(f'{values[key]} {text} in the last window')
-            if level == DiagnosticStatus.OK:
-                level = DiagnosticStatus.WARN
-    if values.get('command_stale') and values.get('enabled'):
-        problems.append('no valid command (tau_d = 0)')
-        if level == DiagnosticStatus.OK:
-            level = DiagnosticStatus.WARN
-    st = DiagnosticStatus()
-    st.level = level
-    st.name = name
-    st.hardware_id = hardware_id
-    st.message = (PHASE_NAMES.get(phase, str(phase)) + (': ' + '; '.join(problems)
-                                                         if problems else ''))
-    st.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
-    return st

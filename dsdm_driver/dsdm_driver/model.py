@@ -1,7 +1,7 @@
 """The DSDM model of the seed paper (§Modeling), once: the driver controls with it, the sim
 integrates it, the tests check it. Pure Python on floats (numpy only for the matrix views).
 
-Signals and units (SI; DESIGN.md §2):
+Signals and units (SI; README, "Topics and messages"):
     w_o  output velocity [rad/s]         w1, w2  M1 / M2 rotor velocity, motor side [rad/s]
     tau1, tau2  motor electromagnetic torques, motor side [N*m]
     tau_o  external torque on the output [N*m]; p_o  output impulse  = integral tau_o dt [N*m*s]
@@ -9,7 +9,7 @@ Signals and units (SI; DESIGN.md §2):
         w1/R1 + w2/R2 = w_o   =>   w2 = R2*(w_o - w1/R1)
     Static relation (eq. static): R1*tau1 = R2*tau2 = -tau_o.
 
-Modes (DESIGN.md §2, the seed's k labels are swapped in its sub-section titles):
+Modes (dsdm_msgs/msg/Command.msg; the seed's k labels are swapped in its sub-section titles):
     HIGH_SPEED (HS, brake open, 2 DoF):  H*dw/dt = -D*w + B*[tau1, tau2, tau_o]   (eq. f2)
     HIGH_FORCE (HF, brake closed, 1 DoF): (I_o + R2^2 I2)*dw_o/dt
                                               = -(b_o + R2^2 b2)*w_o + R2*tau2 + tau_o  (eq. f1)
@@ -22,10 +22,10 @@ import math
 
 import numpy as np
 
+from .constants import MODE_HIGH_FORCE, MODE_HIGH_SPEED
 from .params import PlantParams
 
-MODE_HIGH_SPEED = 1
-MODE_HIGH_FORCE = 2
+__all__ = ['DsdmModel', 'saturate_motor_torque', 'MODE_HIGH_SPEED', 'MODE_HIGH_FORCE']
 
 
 def saturate_motor_torque(tau: float, w: float, stall: float, no_load: float) -> float:

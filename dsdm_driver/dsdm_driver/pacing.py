@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import math
+import threading
 import time
 
 CLOCK_MONOTONIC = 1
@@ -36,7 +37,10 @@ def sleep_until_ns(deadline_ns: int, _ts=_Timespec()) -> None:
 
 
 class LoopStats:
-    """Running period / compute-time statistics over a window, in a preallocated ring."""
+    """Running period / compute-time statistics over a window, in a preallocated ring.
+
+    The control thread adds; the diagnostics (another thread) take the window's summary and
+    start a new window in one locked step (`take_summary`), so no sample is torn or lost."""
 
     def __init__(self, size: int = 4096):
         self.size = size
@@ -44,21 +48,38 @@ class LoopStats:
         self.computes = [0.0] * size
         self.n = 0            # samples written since the last reset()
         self.idx = 0
+        self._lock = threading.Lock()
 
     def add(self, period_s: float, compute_s: float) -> None:
-        i = self.idx
-        self.periods[i] = period_s
-        self.computes[i] = compute_s
-        self.idx = (i + 1) % self.size
-        self.n += 1
+        with self._lock:
+            i = self.idx
+            self.periods[i] = period_s
+            self.computes[i] = compute_s
+            self.idx = (i + 1) % self.size
+            self.n += 1
+
+    def take_summary(self, late_threshold_s: float) -> dict:
+        """summary() of the window so far, and a new window (atomic)."""
+        with self._lock:
+            k = min(self.n, self.size)
+            per, com = self.periods[:k], self.computes[:k]
+            self.n = self.idx = 0
+        return self._summary(per, com, late_threshold_s)
 
     def summary(self, late_threshold_s: float) -> dict:
         """Percentiles of the window (called at 1 Hz, may allocate)."""
-        k = min(self.n, self.size)
+        with self._lock:
+            k = min(self.n, self.size)
+            per, com = self.periods[:k], self.computes[:k]
+        return self._summary(per, com, late_threshold_s)
+
+    @staticmethod
+    def _summary(per, com, late_threshold_s: float) -> dict:
+        k = len(per)
         if k == 0:
             return {'samples': 0}
-        per = sorted(self.periods[:k])
-        com = sorted(self.computes[:k])
+        per = sorted(per)
+        com = sorted(com)
 
         def pct(v, q):
             return v[min(len(v) - 1, int(math.ceil(q * len(v))) - 1)]
@@ -72,8 +93,9 @@ class LoopStats:
         }
 
     def reset(self) -> None:
-        self.n = 0
-        self.idx = 0
+        with self._lock:
+            self.n = 0
+            self.idx = 0
 
 
 class DeadlineLoop:

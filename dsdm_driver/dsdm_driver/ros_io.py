@@ -14,6 +14,8 @@ import threading
 import time
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.exceptions import InvalidHandle
+from rclpy.publisher import Publisher
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
@@ -222,9 +224,19 @@ class OutputSender:
 
     def _publish(self, pub, data) -> None:
         t0 = time.monotonic()
-        if _gil_free_publish is None or not hasattr(pub, 'handle') or \
-                not _gil_free_publish(pub, data):
-            pub.publish(data)
+        if isinstance(pub, Publisher):
+            try:
+                # under the handle's guard, as rclpy's own publish: a publisher destroyed while
+                # this call is blocked in DDS (teardown after a dead peer) is destroyed only
+                # when it returns, never under it
+                with pub.handle:
+                    if _gil_free_publish is None or not _gil_free_publish(pub, data):
+                        pub.publish(data)
+            except InvalidHandle:
+                self.dropped += 1        # destroyed before its turn: nothing to publish on
+                return
+        else:
+            pub.publish(data)            # anything else with a publish() (tests)
         dt = time.monotonic() - t0
         self.sent[pub] = self.sent.get(pub, 0) + 1
         if dt > self.max_publish_s:

@@ -8,16 +8,17 @@
 
 # stamp: time at which the effort was computed; frame_id: unused.
 std_msgs/Header header
-# sequence: of the ActuatorFeedback this effort answers
-uint64 sequence
+# feedback_sequence: the `sequence` of the ActuatorFeedback this effort answers
+uint64 feedback_sequence
 
 # m1_torque [N*m]: electromagnetic torque requested from M1 (motor side)
 float64 m1_torque
 # m2_torque [N*m]: electromagnetic torque requested from M2 (motor side)
 float64 m2_torque
 
-# brake_engage: true = close the brake (lock M1); false = open it. The brake is power-off:
+# brake_requested: true = close the brake (lock M1); false = open it. The brake is power-off:
 # it closes whenever power or the effort stream is lost.
-bool brake_engage
-# enable: true = apply the torques; false = zero torque (the brake state follows brake_engage)
-bool enable
+bool brake_requested
+# torque_enabled: true = apply the torques; false = zero torque (the brake state follows
+# brake_requested)
+bool torque_enabled

@@ -7,8 +7,8 @@
 
 # stamp: simulation time of the state (same as the matching ActuatorFeedback's stamp)
 std_msgs/Header header
-# sequence: of the ActuatorFeedback published for the same instant
-uint64 sequence
+# feedback_sequence: the `sequence` of the ActuatorFeedback published for the same instant
+uint64 feedback_sequence
 
 # output_position [rad] q_o, output_velocity [rad/s] w_o
 float64 output_position

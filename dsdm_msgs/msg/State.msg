@@ -5,30 +5,51 @@
 # hardware feedback; torques are what the driver commanded (after saturation).
 # A NaN in a float field means "not available" (e.g. before the first feedback or the first shift).
 
-uint8 MODE_HIGH_SPEED = 1   # brake open, output ratio R1 (same values as Command.MODE_*)
-uint8 MODE_HIGH_FORCE = 2   # brake closed, output ratio R2
-
 uint8 PHASE_DISABLED = 0        # torque off (not enabled / not active); brake engaged (fail-safe)
 uint8 PHASE_HIGH_SPEED = 1      # steady HS: tau_d -> M1, preparation controller on the nullspace
 uint8 PHASE_HIGH_FORCE = 2      # steady HF: brake engaged, tau_d -> M2
 uint8 PHASE_SYNCHRONIZING = 3   # down-shift: high-gain synchronisation drives w1 -> 0, brake open
 uint8 PHASE_ENGAGING = 4        # down-shift: |w1| < w_eps, brake requested, waiting for it to lock
 uint8 PHASE_RELEASING = 5       # up-shift: brake release requested, waiting for it to open
-uint8 PHASE_FAULT = 6           # latched fault: zero torque, brake engaged, until ~/clear_fault
+uint8 PHASE_FAULT = 6           # latched fault (fault_code, fault_reaction), until ~/clear_fault
+
+# fault_code: the kind of the latched fault (the fault table of dsdm_driver/doc/FAULTS.md)
+uint8 FAULT_NONE = 0
+uint8 FAULT_FEEDBACK_TIMEOUT = 1      # no feedback for driver.feedback_timeout (or _wall_timeout)
+uint8 FAULT_FEEDBACK_LOST = 2         # samples lost: a sequence gap > max_missing_samples, or a
+#                                       gap > feedback_timeout between stamps (feedback pacing)
+uint8 FAULT_DRIVE_RESTARTED = 3       # the feedback sequence went back: the drive restarted
+uint8 FAULT_FEEDBACK_IMPLAUSIBLE = 4  # max_rejected_samples implausible samples within 1 s
+#                                       (encoder jump, stuck encoder, non-finite values)
+uint8 FAULT_DRIVE_DISABLED = 5        # the drive disabled itself (its effort watchdog, power)
+uint8 FAULT_BRAKE_NOT_ENGAGED = 6     # not engaged engage_timeout after the request
+uint8 FAULT_BRAKE_SLIP = 7            # M1 turned while the brake was engaged (sensed: it slips;
+#                                       unsensed: it never closed)
+uint8 FAULT_BRAKE_NOT_RELEASED = 8    # not released engage_timeout + release delay after it
+uint8 FAULT_M1_TORQUE_LOST = 9        # M1 does not give its torque (M1-port residual)
+uint8 FAULT_M2_TORQUE_LOST = 10       # M2 does not give its torque (M1-port residual)
+uint8 FAULT_TORQUE_LOST = 11          # M1 or M2 does not give its torque (which one unclear)
+uint8 FAULT_SYNC_TIMEOUT = 12         # down-shift not synchronised in sync_timeout (policy fault)
+
+# fault_reaction: what the driver does while faulted
+uint8 REACTION_NONE = 0        # no fault
+uint8 REACTION_FAIL_SAFE = 1   # zero torque, drive disabled, brake requested (it is power-off)
+uint8 REACTION_M2_HOLDS = 2    # brake still requested, M2 holds the output angle, M1 holds w1 at
+#                                0 (a brake or M1 fault, where zero torque would leave it unheld)
 
 # stamp: sample time of the feedback this state was computed from; frame_id: unused.
 std_msgs/Header header
 # sequence of the ActuatorFeedback this cycle answered
 uint64 feedback_sequence
 
-# actual mode (MODE_*): HIGH_FORCE while the brake is engaged, HIGH_SPEED otherwise
+# actual mode (Command.MODE_*): HIGH_FORCE while the brake is engaged, HIGH_SPEED otherwise
 uint8 mode
-# mode of the last accepted command (MODE_*)
+# mode of the last accepted command (Command.MODE_*)
 uint8 mode_commanded
 # controller phase (PHASE_*)
 uint8 phase
-# true when torque is enabled (node active and ~/enable true)
-bool enabled
+# torque_enabled: the effort of this cycle lets the drive apply torque (ActuatorEffort's bit)
+bool torque_enabled
 
 # brake state used by the controller: sensed when the hardware senses it, else the request
 # delayed by engage_delay / release_delay
@@ -71,6 +92,7 @@ uint32 shift_count
 # bad-input counters since start (never reset except by restart)
 uint32 rejected_commands    # commands with a non-finite torque or an unknown mode
 uint32 clamped_commands     # commands whose torque was clamped into the motor limit
+uint32 superseded_commands  # stamped commands older than the one in force (dropped)
 uint32 rejected_feedback    # feedback samples rejected (non-finite, implausible, out of order)
 # command_stale: no valid command for command_timeout; tau_d is held at 0
 bool command_stale
@@ -80,5 +102,8 @@ float64 cycle_period   # [s] time since the previous control cycle started
 float64 compute_time   # [s] time spent computing and publishing this cycle
 uint32 overruns        # missed periods (realtime pacing) since start
 
-# fault: empty when none; otherwise why the driver is in PHASE_FAULT
+# the latched fault (PHASE_FAULT): its kind (FAULT_*), the reaction running (REACTION_*), and
+# for people a sentence saying why, with the figures (empty when none)
+uint8 fault_code
+uint8 fault_reaction
 string fault

@@ -38,12 +38,13 @@ from typing import Any
 
 import yaml
 
+from dsdm_driver.constants import MODE_HIGH_FORCE, MODE_HIGH_SPEED
 from dsdm_driver.params import SPEC_BY_NAME, ParameterError, validate_value
 
 from . import environments as envs
 from . import faults as flt
 
-MODE_NAMES = {'high_speed': 1, 'high_force': 2}
+MODE_NAMES = {'high_speed': MODE_HIGH_SPEED, 'high_force': MODE_HIGH_FORCE}
 
 # type -> {key: (required, low, high, low_open, unit, description)}
 ENV_KEYS = {

@@ -2,8 +2,9 @@
 
 `SimCore` is what `sim_node` runs once per period, and what tests and benchmarks run in-process:
   - `feedback()` / `truth()`: the ActuatorFeedback and SimTruth of the current sample `seq`, as
-    CDR bytes (`cdr.py`), taken once per sample;
-  - `step(effort)`: apply an effort (sequence, m1_torque, m2_torque, brake_engage, enable) or None
+    CDR bytes (dsdm_driver/cdr.py, the one codec), taken once per sample;
+  - `step(effort)`: apply an effort (feedback_sequence, m1_torque, m2_torque, brake_requested,
+    torque_enabled: the fields of ActuatorEffort, EFFORT_FIELDS) or None
     (no answer this period) and integrate one period. Like a real drive it has an effort watchdog:
     no effort for `effort_timeout` [s of sim time] -> zero torque, brake engaged (power-off), drive
     disabled, until the next effort; non-finite torques are applied as zero and counted
@@ -17,13 +18,33 @@ from __future__ import annotations
 
 import math
 
-from . import cdr
+from dsdm_driver.cdr import CLOCK, EFFORT, FEEDBACK, TRUTH
+
 from . import faults as flt
 from .plant import Plant
 from .scenario import Scenario
 from .sensors import Sensors
 
 _isfinite = math.isfinite
+_NAN = math.nan
+
+# The values this module packs and unpacks, in the messages' field order (checked at import
+# against the generated types: a changed .msg must be changed here too).
+FEEDBACK_FIELDS = ('sequence', 'm1_position', 'm1_velocity', 'm2_position', 'm2_velocity',
+                   'brake_engaged', 'brake_sensed', 'drive_enabled', 'm1_current', 'm2_current')
+EFFORT_FIELDS = ('feedback_sequence', 'm1_torque', 'm2_torque', 'brake_requested',
+                 'torque_enabled')
+TRUTH_FIELDS = (
+    'feedback_sequence', 'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity',
+    'm1_torque_applied', 'm2_torque_applied', 'brake_requested', 'brake_engaged',
+    'brake_slipping', 'contact', 'contact_torque', 'object_position', 'object_velocity',
+    'last_contact_time', 'last_brake_lock_time', 'last_brake_release_time', 'watchdog_tripped',
+    'watchdog_trips', 'bad_efforts', 'saturated_efforts', 'late_efforts', 'kinetic_energy')
+for _codec, _fields in ((FEEDBACK, FEEDBACK_FIELDS), (EFFORT, EFFORT_FIELDS),
+                        (TRUTH, TRUTH_FIELDS)):
+    if _codec.fields != _fields:
+        raise ImportError(f'{_codec.type_name} has the fields {_codec.fields}; sim_core.py '
+                          f'expects {_fields}')
 
 
 class SimCore:
@@ -63,9 +84,8 @@ class SimCore:
         self._faults_at(self.plant.t)
 
     # ---- samples -----------------------------------------------------------------------------
-    def _stamp(self):
-        ns = self.stamp_offset_ns + int(round(self.plant.t * 1e9))
-        return ns // 1_000_000_000, ns % 1_000_000_000
+    def _stamp_ns(self) -> int:
+        return self.stamp_offset_ns + int(round(self.plant.t * 1e9))
 
     def sample(self):
         """(m1_pos, m1_vel, m2_pos, m2_vel, brake_engaged) of the current sample, taken once."""
@@ -151,13 +171,12 @@ class SimCore:
 
     def feedback(self) -> bytes:
         a1, v1, a2, v2, brake = self.sample()
-        sec, nsec = self._stamp()
-        return cdr.pack_feedback(sec, nsec, self.seq, a1, v1, a2, v2, brake,
-                                 self.sensors.brake_sensed, self.drive_enabled)
+        return FEEDBACK.pack(self._stamp_ns(), (self.seq, a1, v1, a2, v2, brake,
+                                                self.sensors.brake_sensed, self.drive_enabled,
+                                                _NAN, _NAN))
 
     def clock(self) -> bytes:
-        sec, nsec = self._stamp()
-        return cdr.pack_clock(sec, nsec)
+        return CLOCK.pack(self._stamp_ns(), ())
 
     def truth_values(self):
         p = self.plant
@@ -169,8 +188,7 @@ class SimCore:
                 self.bad_efforts, p.saturated_inputs, self.late_efforts, p.kinetic_energy())
 
     def truth(self) -> bytes:
-        sec, nsec = self._stamp()
-        return cdr.pack_truth(sec, nsec, *self.truth_values())
+        return TRUTH.pack(self._stamp_ns(), self.truth_values())
 
     # ---- one period --------------------------------------------------------------------------
     def step(self, effort=None) -> None:

@@ -14,7 +14,7 @@ Pacing (sim.pacing, DESIGN.md §5):
   realtime  1 kHz on absolute deadlines (pacing.DeadlineLoop, in its own thread): take the newest
             effort, integrate one period, publish. Stamps are the node clock at the sample.
 The effort subscription is polled (ros_io.PolledCallbackGroup, raw CDR), the messages on the 1 kHz
-path are packed with struct (cdr.py); the executor in the main thread only serves parameters.
+path are CDR bytes (dsdm_driver/cdr.py); the executor in the main thread only serves parameters.
 
 Parameters: every plant.* and sim.* key of the schema (sim_params.py), with defaults from
 `params_file` (default: the installed config/dsdm_prototype.yaml); sim.scenario names a file of
@@ -42,7 +42,7 @@ from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
-from . import cdr
+from dsdm_driver.cdr import EFFORT
 from . import faults
 from . import sim_params as SP
 from .scenario import load_scenario
@@ -210,10 +210,11 @@ class SimNode(Node):
             got = take(sub)
             if got is None:
                 return found
-            e = cdr.unpack_effort(got[0])
+            e = EFFORT.unpack(got[0])
             if e is None:
                 core.bad_efforts += 1
                 continue
+            e = e[1]              # (feedback_sequence, m1_torque, m2_torque, brake, enable)
             if want_seq is None:
                 if found is not None and e[0] < found[0]:
                     core.late_efforts += 1

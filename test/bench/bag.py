@@ -56,7 +56,7 @@ def publish_main(argv) -> int:
     node = rclpy.create_node('dsdm_bag_load', namespace=a.ns or '/')
     specs = [(State, TOPICS[0], STATE_QOS, 'feedback_sequence'),
              (ActuatorFeedback, TOPICS[1], HW_QOS, 'sequence'),
-             (ActuatorEffort, TOPICS[2], HW_QOS, 'sequence')][:a.topics]
+             (ActuatorEffort, TOPICS[2], HW_QOS, 'feedback_sequence')][:a.topics]
     pubs = [(node.create_publisher(t, name, q), t(), field, node.resolve_topic_name(name))
             for t, name, q, field in specs]
     deadline = time.monotonic() + a.wait_subscribers

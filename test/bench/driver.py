@@ -174,7 +174,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
         lat = []
         for _r, e in probe.received('effort'):
             key = round(e.m2_torque, 9)
-            if key in sent and key not in seen and e.enable:
+            if key in sent and key not in seen and e.torque_enabled:
                 seen.add(key)
                 t_eff = e.header.stamp.sec + e.header.stamp.nanosec * 1e-9
                 lat.append(t_eff - sent[key])

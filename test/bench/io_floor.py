@@ -37,7 +37,7 @@ def main(argv=None) -> int:
                                        HW_QOS, callback_group=PolledCallbackGroup(), raw=True)
         eff = node.create_publisher(ActuatorEffort, 'dsdm/hw/effort', HW_QOS)
         st = node.create_publisher(State, 'dsdm/state', STATE_QOS)
-        effort = serialize_message(ActuatorEffort(enable=True, brake_engage=True))
+        effort = serialize_message(ActuatorEffort(torque_enabled=True, brake_requested=True))
         state = serialize_message(State(fault=''))
         deadline = time.monotonic() + 30.0
         while take_latest(sub)[0] is None:          # wait for the sim

@@ -64,7 +64,7 @@ class _Probe:
                                       lambda m: self._add(self.fb, (_stamp(m),)), deep)
         self.node.create_subscription(
             ActuatorEffort, 'dsdm/hw/effort',
-            lambda m: self._add(self.eff, (_stamp(m), m.enable, m.brake_engage, m.m1_torque,
+            lambda m: self._add(self.eff, (_stamp(m), m.torque_enabled, m.brake_requested, m.m1_torque,
                                            m.m2_torque)), deep)
         self.node.create_subscription(State, 'dsdm/state',
                                       lambda m: self._add(self.state, (_stamp(m), m.phase, m.fault)),

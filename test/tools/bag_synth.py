@@ -45,7 +45,7 @@ def write_run(path: str, ns: str = '', duration: float = 0.9, with_truth: bool =
     if with_command:
         w.add_topic(tc, 'dsdm_msgs/msg/Command', [q])
     n = int(round(duration * RATE))
-    phase, mode, brake, w1 = State.PHASE_HIGH_SPEED, State.MODE_HIGH_SPEED, False, 2.0
+    phase, mode, brake, w1 = State.PHASE_HIGH_SPEED, Command.MODE_HIGH_SPEED, False, 2.0
     mode_cmd = Command.MODE_HIGH_SPEED
     t_req = t_sync = t_lock = None
     contact_onset, lock_time, release_time = math.nan, math.nan, math.nan
@@ -100,7 +100,7 @@ def write_run(path: str, ns: str = '', duration: float = 0.9, with_truth: bool =
                     cur['m1_speed_at_engagement'] = abs(60.0 * math.exp(
                         -((k - 1) / RATE - t_req) / 0.004))
                 brake, lock_time = True, t_lock
-                phase, mode = State.PHASE_HIGH_FORCE, State.MODE_HIGH_FORCE
+                phase, mode = State.PHASE_HIGH_FORCE, Command.MODE_HIGH_FORCE
                 w1 = 0.0
                 shift_count += 1
                 last_shift = t - t_req
@@ -114,7 +114,7 @@ def write_run(path: str, ns: str = '', duration: float = 0.9, with_truth: bool =
         elif phase == State.PHASE_RELEASING:
             if t - release_start >= RELEASE_DELAY:
                 brake, release_time = False, t
-                phase, mode = State.PHASE_HIGH_SPEED, State.MODE_HIGH_SPEED
+                phase, mode = State.PHASE_HIGH_SPEED, Command.MODE_HIGH_SPEED
                 shift_count += 1
                 expected['upshifts'].append({'request_time': release_start, 'done_time': t})
         locked = brake
@@ -123,7 +123,7 @@ def write_run(path: str, ns: str = '', duration: float = 0.9, with_truth: bool =
         s = State()
         _stamp(s, t)
         s.feedback_sequence = k
-        s.mode, s.mode_commanded, s.phase, s.enabled = mode, mode_cmd, phase, True
+        s.mode, s.mode_commanded, s.phase, s.torque_enabled = mode, mode_cmd, phase, True
         s.brake_engaged = brake
         s.brake_requested = phase in (State.PHASE_ENGAGING, State.PHASE_HIGH_FORCE)
         s.output_position = 0.8 * t
@@ -144,7 +144,7 @@ def write_run(path: str, ns: str = '', duration: float = 0.9, with_truth: bool =
         if with_truth:
             tr = SimTruth()
             _stamp(tr, t)
-            tr.sequence = k
+            tr.feedback_sequence = k
             tr.output_velocity, tr.m1_velocity, tr.m2_velocity = w_o, (0.0 if locked else w1), w2
             tr.m1_torque_applied, tr.m2_torque_applied = s.m1_torque, s.m2_torque
             tr.brake_requested, tr.brake_engaged = s.brake_requested, brake

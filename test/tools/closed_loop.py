@@ -30,7 +30,7 @@ class Row:
     answered: bool              # the driver published an effort for this sample
     phase: int
     fault: str
-    reaction: str
+    reaction: int               # State.REACTION_*
     enable: bool
     brake_request: bool
     m1_torque: float
@@ -72,13 +72,14 @@ class Run:
                     math.nan)
 
 
-def _row(t, answered, o, core) -> Row:
+def _row(t, answered, ctrl, o, core) -> Row:
     p = core.plant
-    return Row(t, answered, o.phase, o.fault, o.fault_reaction, o.enable, o.brake_engage,
-               o.m1_torque, o.m2_torque, o.m1_velocity, o.output_velocity, o.output_position,
-               p.w1, p.w_o, p.q_o, p.brake_engaged, p.brake_slipping, core.drive_enabled,
-               p.tau1_applied, p.tau2_applied, o.rejected_feedback, o.held_samples,
-               o.lost_samples, p.last_contact_time)
+    n = ctrl.counters
+    return Row(t, answered, o.phase, o.fault, o.fault_reaction, o.torque_enabled,
+               o.brake_requested, o.m1_torque, o.m2_torque, o.m1_velocity, o.output_velocity,
+               o.output_position, p.w1, p.w_o, p.q_o, p.brake_engaged, p.brake_slipping,
+               core.drive_enabled, p.tau1_applied, p.tau2_applied, n.rejected_feedback,
+               n.held_samples, n.lost_samples, p.last_contact_time)
 
 
 def _within(window, t) -> bool:
@@ -162,11 +163,12 @@ def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, 
                     o = c.step(t, en)
                     answered = True
             if answered:
-                effort = (o.sequence, o.m1_torque, o.m2_torque, o.brake_engage, o.enable)
+                effort = (o.feedback_sequence, o.m1_torque, o.m2_torque, o.brake_requested,
+                          o.torque_enabled)
                 if on_cycle is not None:
                     on_cycle(t, c, o, core)
         if rows:
-            res.rows.append(_row(t, answered, o, core))
+            res.rows.append(_row(t, answered, c, o, core))
         if _within(efforts_lost, t):
             effort = None
         core.step(effort)

@@ -2,7 +2,7 @@
 
 It answers every dsdm/hw/feedback sample with one dsdm/hw/effort of the same sequence:
 m1_torque = --tau1, m2_torque = --tau2 - --kd2 * m2_velocity (a little feedback, so the run
-depends on what the sim reports), brake_engage after --brake-at samples, enable true; with
+depends on what the sim reports), brake_requested after --brake-at samples, torque_enabled true; with
 --nan-every K every K-th answer carries a NaN torque; with --answer-count N it falls silent after
 N answers (and keeps running, like a driver that hung). No executor: it takes the raw messages
 through a wait set and packs the answer with struct, as the sim does.
@@ -21,7 +21,7 @@ from rclpy.node import Node
 from dsdm_driver.qos import HW_QOS
 from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback
-from dsdm_sim_node import cdr
+from dsdm_driver.cdr import EFFORT, FEEDBACK
 
 
 def main():
@@ -57,22 +57,25 @@ def main():
             if got is None:
                 waiter.wait(200_000_000)
                 continue
-            fb = cdr.unpack_feedback(got[0])
+            fb = FEEDBACK.unpack(got[0])
             if fb is None:
                 continue
-            sec, nsec, seq = fb[0], fb[1], fb[2]
+            stamp_ns, v = fb[0], dict(zip(FEEDBACK.fields, fb[1]))
+            seq = v['sequence']
             if seq == last_seq:          # a re-sent sample 0 that was already answered
                 continue
             last_seq = seq
             if 0 <= a.answer_count <= answered:
                 continue
-            m2_vel = fb[6]
+            m2_vel = v['m2_velocity']
             t1 = a.tau1
             t2 = a.tau2 - a.kd2 * m2_vel
             if a.nan_every and (answered + 1) % a.nan_every == 0:
                 t1 = math.nan
             brake = 0 <= a.brake_at <= seq
-            pub.publish(cdr.pack_effort(sec, nsec, seq, t1, t2, brake, True))
+            pub.publish(EFFORT.pack(stamp_ns, EFFORT.ordered(
+                feedback_sequence=seq, m1_torque=t1, m2_torque=t2, brake_requested=brake,
+                torque_enabled=True)))
             answered += 1
     finally:
         node.destroy_node()

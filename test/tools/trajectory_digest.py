@@ -31,9 +31,32 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 STORE = os.path.join(os.path.dirname(HERE), 'data', 'trajectories.json')
 
 # The recorded fields: name -> getter on (controller, output). The names are those of the
-# ControllerOutput of the commit the digests were first taken at; a renamed field keeps its key
-# here with a getter on its new home.
-FIELDS = {name: (lambda c, o, n=name: getattr(o, n)) for name in C.ControllerOutput.__slots__}
+# ControllerOutput of the commit the digests were first taken at (97b728f); a field that moved
+# or was renamed keeps its key here, with a getter on its new home.
+_OUTPUT = (
+    'm1_torque', 'm2_torque', 'phase', 'mode', 'mode_commanded', 'brake_engaged',
+    'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity', 'm1_velocity_target',
+    'output_torque', 'torque_commanded', 'command_stale', 'contact_detected', 'fault',
+    'nullspace_scale', 'contact_residual', 'time', 'fault_time', 'torque_residual')
+_COUNTERS = (
+    'last_shift_duration', 'last_sync_duration', 'last_release_duration', 'shift_count',
+    'rejected_commands', 'clamped_commands', 'rejected_feedback', 'duplicate_feedback',
+    'nullspace_saturations', 'main_saturations', 'sync_timeouts', 'resyncs', 'aborted_shifts',
+    'contacts_detected', 'auto_downshifts', 'downshift_count', 'upshift_count', 'faults',
+    'command_queue_overflows', 'shift_duration_max', 'shift_duration_sum', 'feedback_restarts',
+    'lost_samples', 'feedback_gaps', 'implausible_samples', 'stuck_samples',
+    'nonfinite_samples', 'held_samples', 'illegal_transitions', 'estimator_resets',
+    'encoder_rebases')
+_REACTION_WAS = {C.REACTION_NONE: '', C.REACTION_FAIL_SAFE: 'failsafe',
+                 C.REACTION_M2_HOLDS: 'hold'}
+FIELDS = {name: (lambda c, o, n=name: getattr(o, n)) for name in _OUTPUT}
+FIELDS.update({name: (lambda c, o, n=name: getattr(c.counters, n)) for name in _COUNTERS})
+FIELDS.update({
+    'brake_engage': lambda c, o: o.brake_requested,
+    'enable': lambda c, o: o.torque_enabled,
+    'sequence': lambda c, o: o.feedback_sequence,
+    'fault_reaction': lambda c, o: _REACTION_WAS[o.fault_reaction],
+})
 
 
 def _canonical(v) -> bytes:

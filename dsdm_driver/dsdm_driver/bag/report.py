@@ -31,13 +31,13 @@ STATE_TYPE = 'dsdm_msgs/msg/State'
 TRUTH_TYPE = 'dsdm_msgs/msg/SimTruth'
 COMMAND_TYPE = 'dsdm_msgs/msg/Command'
 
-STATE_FIELDS = ('mode', 'mode_commanded', 'phase', 'enabled', 'brake_engaged', 'brake_requested',
+STATE_FIELDS = ('mode', 'mode_commanded', 'phase', 'torque_enabled', 'brake_engaged', 'brake_requested',
                 'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity',
                 'm1_velocity_target', 'm1_torque', 'm2_torque', 'output_torque',
                 'torque_commanded', 'contact_detected', 'last_shift_duration',
                 'last_sync_duration', 'shift_count', 'rejected_commands', 'clamped_commands',
                 'rejected_feedback', 'overruns', 'feedback_sequence')
-TRUTH_FIELDS = ('sequence', 'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity',
+TRUTH_FIELDS = ('feedback_sequence', 'output_position', 'output_velocity', 'm1_velocity', 'm2_velocity',
                 'm1_torque_applied', 'm2_torque_applied', 'brake_requested', 'brake_engaged',
                 'brake_slipping', 'contact', 'contact_torque', 'object_position',
                 'object_velocity', 'last_contact_time',

@@ -1,0 +1,256 @@
+"""The shift phase machine (pure): the target mode, and the phases that reach it.
+
+Target mode (`ShiftRequest`): the commanded mode, or HIGH_FORCE latched by a detected contact
+(driver.auto_downshift_on_contact, steady HIGH_SPEED only). A detection latches the target
+HIGH_FORCE until the *commanded* mode changes value: a commander that keeps sending HIGH_SPEED
+after the contact therefore stays in HIGH_FORCE (the seed's experiments), its tau_d now going
+to M2; to go back to HIGH_SPEED it sends HIGH_FORCE (acknowledging) and then HIGH_SPEED. A sync
+timeout under the "stay_high_speed" policy inhibits the down-shift until the commanded mode
+changes value (an automatic shift: until the detector fires again).
+
+Phases (`PhaseMachine`, seed §Control Algorithms; State.PHASE_*):
+* down-shift: SYNCHRONIZING (w1 -> 0 through the nullspace) until |w1| and its one-period
+  prediction are below w_request = w_eps - one M1 count per period; then ENGAGING (brake
+  requested, synchronisation continuing); if |w1| reaches w_eps again before the brake holds,
+  the request is withdrawn and it re-synchronises (counted). HIGH_FORCE once the brake is
+  engaged (sensed, or brake_engage_delay after the request when the hardware cannot sense it).
+  A sync longer than sync_timeout follows sync_timeout_policy; a brake not engaged
+  engage_timeout after the request -> fault ("M2 holds").
+* up-shift: RELEASING -> HIGH_SPEED once released; not released within engage_timeout +
+  brake_release_delay -> fault.
+* in HIGH_FORCE, M1 turning more than count jitter explains since the lock -> fault (the brake
+  slips, or, unsensed, never closed: "M2 holds").
+Every change goes through goto() and is checked against TRANSITIONS (illegal ones are counted
+in `illegal_transitions`, which must stay 0; test_fuzz_controller.py).
+"""
+from __future__ import annotations
+
+import math
+
+from .constants import (FAULT_BRAKE_NOT_ENGAGED, FAULT_BRAKE_NOT_RELEASED, FAULT_BRAKE_SLIP,
+                        FAULT_SYNC_TIMEOUT, MODE_HIGH_FORCE, MODE_HIGH_SPEED, PHASE_DISABLED,
+                        PHASE_ENGAGING, PHASE_FAULT, PHASE_HIGH_FORCE, PHASE_HIGH_SPEED,
+                        PHASE_RELEASING, PHASE_SYNCHRONIZING, REACTION_FAIL_SAFE,
+                        REACTION_M2_HOLDS)
+
+__all__ = ['PhaseMachine', 'ShiftRequest', 'TRANSITIONS', 'POLICY_STAY_HIGH_SPEED',
+           'POLICY_FAULT', 'FAILSAFE_PHASES']
+
+POLICY_STAY_HIGH_SPEED = 'stay_high_speed'
+POLICY_FAULT = 'fault'
+
+FAILSAFE_PHASES = (PHASE_DISABLED, PHASE_FAULT)
+
+# The documented phase transitions: {from: allowed to}. DISABLED is reachable from every phase
+# (torque off, no feedback), FAULT from every phase but itself, and FAULT is left only by
+# clear_fault (to DISABLED, which resumes in the phase the brake is in).
+TRANSITIONS = {
+    PHASE_DISABLED: frozenset({PHASE_HIGH_SPEED, PHASE_HIGH_FORCE, PHASE_FAULT}),
+    PHASE_HIGH_SPEED: frozenset({PHASE_SYNCHRONIZING, PHASE_DISABLED, PHASE_FAULT}),
+    PHASE_SYNCHRONIZING: frozenset({PHASE_HIGH_SPEED, PHASE_ENGAGING, PHASE_DISABLED,
+                                    PHASE_FAULT}),
+    PHASE_ENGAGING: frozenset({PHASE_SYNCHRONIZING, PHASE_HIGH_FORCE, PHASE_RELEASING,
+                               PHASE_DISABLED, PHASE_FAULT}),
+    PHASE_HIGH_FORCE: frozenset({PHASE_RELEASING, PHASE_ENGAGING, PHASE_SYNCHRONIZING,
+                                 PHASE_DISABLED, PHASE_FAULT}),
+    PHASE_RELEASING: frozenset({PHASE_HIGH_SPEED, PHASE_HIGH_FORCE, PHASE_SYNCHRONIZING,
+                                PHASE_DISABLED, PHASE_FAULT}),
+    PHASE_FAULT: frozenset({PHASE_DISABLED}),
+}
+
+
+class ShiftRequest:
+    """The target mode (module doc) and the contact detector that may latch it."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.auto_latched = False
+        self.auto_latch_mode = MODE_HIGH_SPEED
+        self.inhibited = False          # sync timeout (stay_high_speed): no retry ...
+        self.inhibit_mode = MODE_HIGH_FORCE   # ... until the commanded mode changes value
+        self.contact_active = False     # a contact-triggered down-shift is running
+
+    def target(self, mode_cmd: int) -> int:
+        """The mode to reach this cycle (a change of the commanded mode ends the latches)."""
+        if self.auto_latched and mode_cmd != self.auto_latch_mode:
+            self.auto_latched = False
+        if self.inhibited and mode_cmd != self.inhibit_mode:
+            self.inhibited = False
+        target = MODE_HIGH_FORCE if (mode_cmd == MODE_HIGH_FORCE or self.auto_latched) \
+            else MODE_HIGH_SPEED
+        if self.inhibited and not self.auto_latched:
+            target = MODE_HIGH_SPEED
+        return target
+
+    def latch_contact(self, mode_cmd: int) -> None:
+        self.auto_latched = True
+        self.auto_latch_mode = mode_cmd
+        self.contact_active = True
+
+    def inhibit(self, mode_cmd: int) -> None:
+        self.auto_latched = False
+        self.contact_active = False
+        self.inhibited = True
+        self.inhibit_mode = mode_cmd
+
+    def clear(self) -> None:
+        self.auto_latched = False
+        self.inhibited = False
+        self.contact_active = False
+        self.detector.reset()
+
+
+class PhaseMachine:
+    """The phases (module doc). `advance()` runs the transitions of one cycle; faults go to
+    on_fault(reason, reaction, fault_code), which moves the machine to PHASE_FAULT through
+    goto(). on_transition(t, from, to) is an optional hook (tests)."""
+
+    def __init__(self, counters, request: ShiftRequest, on_fault):
+        self.counters = counters
+        self.request = request
+        self._on_fault = on_fault
+        self.phase = PHASE_DISABLED
+        self.on_transition = None
+        self.t_now = math.nan
+        self.t_shift_request = math.nan
+        self.t_brake_request = math.nan
+        self.t_release_request = math.nan
+        self.q1_lock = 0.0              # M1 angle when HIGH_FORCE was entered [rad]
+        self.q1 = 0.0                   # M1 angle of the sample in use [rad]
+
+    def set_params(self, drv, w_request: float, slip_angle: float, release_timeout: float):
+        self.drv = drv
+        self.w_request = w_request
+        self.slip_angle = slip_angle
+        self.release_timeout = release_timeout
+
+    def goto(self, phase: int, t: float = math.nan) -> None:
+        """Every phase change: checked against TRANSITIONS (illegal ones are counted)."""
+        old = self.phase
+        if phase == old:
+            return
+        if phase not in TRANSITIONS[old]:
+            self.counters.illegal_transitions += 1
+        self.phase = phase
+        if phase == PHASE_HIGH_FORCE:
+            self.q1_lock = self.q1            # M1's angle where the brake holds it
+        if self.on_transition is not None:
+            self.on_transition(self.t_now if t != t else t, old, phase)
+
+    def resume(self, engaged: bool, t: float) -> None:
+        """Leave DISABLED (enable, clear_fault, first feedback) in the phase the brake is in;
+        the target mode then shifts as usual (an open brake that the fail-safe had requested
+        is simply not requested any more)."""
+        self.request.detector.reset()
+        self.goto(PHASE_HIGH_FORCE if engaged else PHASE_HIGH_SPEED, t)
+
+    def advance(self, t: float, target: int, mode_cmd: int, w1: float, w1_pred: float,
+                engaged: bool, new_fb: bool, sensed: bool, q_count: float) -> None:
+        """The transitions of one cycle (a few passes, so that e.g. HS -> SYNC -> ENGAGING can
+        happen at once). q_count: one M1 count [rad] (for the slip message)."""
+        self._target = target
+        for _ in range(3):
+            ph = self.phase
+            if ph == PHASE_HIGH_SPEED:
+                if self._target == MODE_HIGH_FORCE:
+                    self._enter_sync(t)
+            elif ph == PHASE_SYNCHRONIZING:
+                self._synchronizing(t, mode_cmd, w1, w1_pred)
+            elif ph == PHASE_ENGAGING:
+                self._engaging(t, w1, engaged)
+            elif ph == PHASE_HIGH_FORCE:
+                self._high_force(t, w1, engaged, new_fb, sensed, q_count)
+            elif ph == PHASE_RELEASING:
+                self._releasing(t, engaged)
+            if self.phase == ph:
+                break
+
+    def _enter_sync(self, t: float) -> None:
+        self.t_shift_request = t
+        self.goto(PHASE_SYNCHRONIZING, t)
+
+    def _synchronizing(self, t, mode_cmd, w1, w1_pred) -> None:
+        cnt, drv, w_req = self.counters, self.drv, self.w_request
+        if self._target == MODE_HIGH_SPEED:
+            self.goto(PHASE_HIGH_SPEED, t)
+            cnt.aborted_shifts += 1
+            self.request.contact_active = False
+            self.request.detector.reset()
+        elif abs(w1) < w_req and abs(w1_pred) < w_req:
+            self.goto(PHASE_ENGAGING, t)
+            self.t_brake_request = t
+            cnt.last_sync_duration = t - self.t_shift_request
+        elif t - self.t_shift_request > drv.sync_timeout:
+            cnt.sync_timeouts += 1
+            if drv.sync_timeout_policy == POLICY_FAULT:
+                self._on_fault(f'sync timeout: |w1| = {abs(w1):.1f} rad/s still >= '
+                               f'{w_req:.3g} rad/s (w_eps {drv.w_eps:g} minus one count per '
+                               f'period) after {drv.sync_timeout:g} s', REACTION_FAIL_SAFE,
+                               FAULT_SYNC_TIMEOUT)
+            else:
+                self.goto(PHASE_HIGH_SPEED, t)
+                cnt.aborted_shifts += 1
+                self.request.inhibit(mode_cmd)
+                self._target = MODE_HIGH_SPEED
+                self.request.detector.reset()
+
+    def _engaging(self, t, w1, engaged) -> None:
+        cnt, drv = self.counters, self.drv
+        if self._target == MODE_HIGH_SPEED:
+            self.goto(PHASE_RELEASING, t)
+            self.t_release_request = t
+            cnt.aborted_shifts += 1
+            self.request.contact_active = False
+        elif abs(w1) >= drv.w_eps and not engaged:
+            # never keep the brake requested while M1 turns: withdraw, re-synchronise
+            self.goto(PHASE_SYNCHRONIZING, t)
+            cnt.resyncs += 1
+        elif engaged:
+            self.goto(PHASE_HIGH_FORCE, t)
+            d = t - self.t_shift_request
+            cnt.last_shift_duration = d
+            cnt.shift_duration_sum += d
+            if not d <= cnt.shift_duration_max:   # also when NaN
+                cnt.shift_duration_max = d
+            cnt.shift_count += 1
+            cnt.downshift_count += 1
+            self.request.contact_active = False
+        elif t - self.t_brake_request > drv.engage_timeout:
+            self._on_fault(f'brake not engaged {1e3 * drv.engage_timeout:.0f} ms after the '
+                           'request (engage_timeout): M2 holds the output, M1 holds w1 at 0, '
+                           'brake still requested', REACTION_M2_HOLDS, FAULT_BRAKE_NOT_ENGAGED)
+
+    def _high_force(self, t, w1, engaged, new_fb, sensed, q_count) -> None:
+        if self._target == MODE_HIGH_SPEED:
+            self.goto(PHASE_RELEASING, t)
+            self.t_release_request = t
+        elif not engaged:
+            # the brake opened by itself: request it again (engage_timeout applies)
+            self.t_brake_request = t
+            self.t_shift_request = t
+            self.goto(PHASE_ENGAGING if abs(w1) < self.w_request else PHASE_SYNCHRONIZING, t)
+        elif new_fb and abs(self.q1 - self.q1_lock) > self.slip_angle:
+            # engaged (sensed, or assumed after engage_delay) but M1 has turned by more than
+            # count jitter explains since the brake locked it
+            what = 'slips' if sensed else 'does not hold M1 (unsensed: w1 not held at 0)'
+            moved = (self.q1 - self.q1_lock) / q_count
+            self._on_fault(f'brake {what}: M1 turned {moved:+.0f} counts (w1 {w1:+.1f} rad/s) '
+                           'while engaged: M2 holds the output, M1 holds w1 at 0, brake still '
+                           'requested', REACTION_M2_HOLDS, FAULT_BRAKE_SLIP)
+
+    def _releasing(self, t, engaged) -> None:
+        cnt = self.counters
+        if self._target == MODE_HIGH_FORCE:
+            if engaged:
+                self.goto(PHASE_HIGH_FORCE, t)
+            else:
+                self._enter_sync(t)
+        elif not engaged:
+            self.goto(PHASE_HIGH_SPEED, t)
+            cnt.last_release_duration = t - self.t_release_request
+            cnt.shift_count += 1
+            cnt.upshift_count += 1
+            self.request.detector.reset()
+        elif t - self.t_release_request > self.release_timeout:
+            self._on_fault(f'brake not released {1e3 * self.release_timeout:.0f} ms after the '
+                           'request', REACTION_FAIL_SAFE, FAULT_BRAKE_NOT_RELEASED)

@@ -1,0 +1,130 @@
+"""The M1-port torque residual (pure): does each motor give the torque the driver commanded?
+
+The generalised momentum of the M1 coordinate, p = I1*w1 - (R2/R1)*I2*w2 (row 2 of H*w, seed
+eq. f2), changes only by tau1 - (R2/R1)*tau2 - b1*w1 + (R2/R1)*b2*w2: an output contact or
+impact (row 1 of B) cannot excite it. Over two windows of TORQUE_RESIDUAL_WINDOW in HS and
+SYNCHRONIZING (brake open, not requested) its mismatch / window > driver.torque_fault_threshold
+means a motor does not give the commanded torque: M1 (residual ~ -tau1) -> "M2 holds", M2
+(~ +(R2/R1)*tau2) -> fail-safe.
+
+Computed at the angle level: Q = I1*theta1 - (R2/R1)*I2*theta2 is the integral of p, so the
+second difference of Q over two windows of m samples equals the double integral of the M1-port
+torque F, which the driver knows from the torques it commanded (held over each period) and the
+encoder increments (damping): no velocity estimate, hence no lag and no drive velocity noise;
+quantisation gives (R2/R1)*I2*q*few / (mT)^2 ~ 2e-3 N*m for 2000-count encoders and m*T = 10 ms.
+"""
+from __future__ import annotations
+
+import math
+
+from .constants import (FAULT_M1_TORQUE_LOST, FAULT_M2_TORQUE_LOST, FAULT_TORQUE_LOST,
+                        PHASE_HIGH_SPEED, PHASE_SYNCHRONIZING, REACTION_FAIL_SAFE,
+                        REACTION_M2_HOLDS)
+
+__all__ = ['TorqueResidual', 'TORQUE_RESIDUAL_WINDOW', 'near_envelope']
+
+# Half window of the M1-port torque residual [s] (two of them: 20 ms): long enough that encoder
+# quantisation stays well below the threshold, short enough to catch a lost motor in ~10 ms.
+TORQUE_RESIDUAL_WINDOW = 0.010
+
+
+def near_envelope(tau: float, w: float, stall: float, no_load: float) -> bool:
+    """tau drives (same sign as w) above 90 % of the linear envelope at |w|."""
+    return tau * w > 0.0 and abs(tau) > 0.9 * stall * (1.0 - abs(w) / no_load)
+
+
+class TorqueResidual:
+    """The residual observer (module doc). The controller tells it the torques it commanded for
+    the interval that ends at the next sample (`commanded`); the feedback monitor feeds it
+    accepted consecutive samples (`update`) and resets it on gaps (`reset`). A residual beyond
+    the threshold calls on_fault(reason, reaction, fault_code)."""
+
+    def __init__(self, plant, on_fault):
+        self.plant = plant
+        self._on_fault = on_fault
+        self._p = [0.0] * 3
+        self._f = [0.0] * 3
+        self._n = 0
+        self._mom = self._int = 0.0
+        self.threshold = 0.0
+        self._period = 1e-3
+        self.value = math.nan          # last residual [N*m]
+        # torques commanded for the interval that ends at the next sample
+        self.tau1 = 0.0
+        self.tau2 = 0.0
+        self.torque_on = False
+
+    def set_params(self, drv) -> None:
+        self.threshold = drv.torque_fault_threshold
+        self._period = 1.0 / drv.control_rate
+        n = 2 * max(1, int(round(TORQUE_RESIDUAL_WINDOW * drv.control_rate))) + 1
+        if n != len(self._p):
+            self._p = [0.0] * n
+            self._f = [0.0] * n
+        self._n = 0
+
+    def reset(self) -> None:
+        self._n = 0
+
+    def commanded(self, tau1: float, tau2: float, torque_on: bool) -> None:
+        self.tau1, self.tau2, self.torque_on = tau1, tau2, torque_on
+
+    def update(self, phase: int, q1: float, q2: float, dq1: float, dq2: float, dt: float,
+               w1: float, w2: float) -> None:
+        """One accepted sample: angles q1, q2 [rad], their increments since the last sample,
+        the sample period dt [s], and the velocity estimates w1, w2 of the previous sample."""
+        p = self.plant
+        if not (self.torque_on and phase in (PHASE_HIGH_SPEED, PHASE_SYNCHRONIZING)
+                and self.threshold > 0.0 and dt > 0.0) or \
+                near_envelope(self.tau1, w1, p.m1_stall_torque, p.m1_no_load_speed) or \
+                near_envelope(self.tau2, w2, p.m2_stall_torque, p.m2_no_load_speed):
+            # (a drive rightly gives less than commanded where its torque-speed envelope,
+            # evaluated at its own speed during the period, binds: not a lost motor)
+            self._n = 0
+            return
+        k = p.r2 / p.r1
+        q_m = p.i1 * q1 - k * p.i2 * q2
+        f = (self.tau1 - k * self.tau2) * dt - p.b1 * dq1 + k * p.b2 * dq2
+        size = len(self._p)                # 2m + 1
+        if self._n == 0:
+            self._mom = 0.0                # integral of F since the window origin [N*m*s]
+            self._int = 0.0                # its integral [N*m*s^2]
+        else:
+            self._int += dt * (self._mom + 0.5 * f)
+            self._mom += f
+        i = self._n % size
+        self._p[i] = q_m
+        self._f[i] = self._int
+        self._n += 1
+        if self._n < size:
+            return
+        m = (size - 1) // 2
+        i1 = (self._n - 1 - m) % size
+        i2 = self._n % size                # oldest = 2m samples back
+        d2q = q_m - 2.0 * self._p[i1] + self._p[i2]
+        d2s = self._int - 2.0 * self._f[i1] + self._f[i2]
+        w = m * self._period
+        r = (d2q - d2s) / (w * w)
+        self.value = r
+        if abs(r) > self.threshold:
+            self._report(r, w, k)
+
+    def _report(self, r: float, w: float, k: float) -> None:
+        # which motor: a lost tau1 gives r ~ -tau1*x, a lost tau2 r ~ +(R2/R1)*tau2*x with
+        # 0 < x <= 1 (the share of the windows since the loss): the motor for which x is in
+        # (0, 1.2] (the larger torque if both); neither: unknown -> fail-safe
+        t1, t2 = -self.tau1, k * self.tau2
+        x1 = r / t1 if t1 != 0.0 else -1.0
+        x2 = r / t2 if t2 != 0.0 else -1.0
+        ok1, ok2 = 0.0 < x1 <= 1.2, 0.0 < x2 <= 1.2
+        if ok1 and ok2:
+            ok1 = abs(t1) >= abs(t2)
+            ok2 = not ok1
+        which = 'M1' if ok1 else ('M2' if ok2 else 'M1 or M2')
+        code = FAULT_M1_TORQUE_LOST if ok1 else (FAULT_M2_TORQUE_LOST if ok2 else
+                                                 FAULT_TORQUE_LOST)
+        self._on_fault(f'{which} does not give its torque: M1-port torque residual '
+                       f'{r:+.4f} N*m over {2e3 * w:.0f} ms (torque_fault_threshold '
+                       f'{self.threshold:g} N*m; commanded tau1 {self.tau1:+.4f}, tau2 '
+                       f'{self.tau2:+.4f} N*m)',
+                       REACTION_M2_HOLDS if ok1 else REACTION_FAIL_SAFE, code)
