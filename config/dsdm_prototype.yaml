@@ -1,8 +1,9 @@
 # DSDM prototype parameters: the seed's Table I (1:23 / 1:474, 2 / 14 N*m, 220 / 10 RPM,
-# 0.004 / 0.22 kg*m^2) and DESIGN.md §3, in SI units. One file for all nodes:
-#   dsdm_driver uses plant.* (its model) and driver.*; dsdm_sim_node uses plant.* (the "true"
-#   plant) and sim.*. Loaded and validated by dsdm_driver/params.py: every key of a section a node
-#   uses must be present, with the right type and a physically possible value.
+# 0.004 / 0.22 kg*m^2, the README's "Parameters" derives the rest), in SI units. One file for all
+#   nodes: dsdm_driver uses plant.* (its model) and driver.*; dsdm_sim_node uses plant.* (the
+#   "true" plant) and sim.*. Validated by the schemas (dsdm_driver/params.py for plant.* and
+#   driver.*, dsdm_sim_node/sim_params.py for sim.*): every key of a section a node uses must be
+#   present, with the right type and a physically possible value.
 # It is also a valid ROS 2 parameter file (ros2 run ... --ros-args --params-file THIS).
 /**:
   ros__parameters:

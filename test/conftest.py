@@ -15,7 +15,6 @@ import itertools
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -24,6 +23,7 @@ sys.path.insert(0, os.path.join(REPO, 'test'))
 
 from tools.processes import executable as _executable  # noqa: E402
 from tools.processes import python_module, reap as _reap, start as _start  # noqa: E402,F401
+from tools.waiting import wait_for  # noqa: E402,F401
 
 _STARTED: list[subprocess.Popen] = []
 _ns_counter = itertools.count()
@@ -102,11 +102,31 @@ def executable(package: str, exe: str) -> str:
     return path
 
 
-def wait_for(predicate, timeout: float, interval: float = 0.02, what: str = 'condition'):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = predicate()
-        if v:
-            return v
-        time.sleep(interval)
-    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+@pytest.fixture
+def ros():
+    """rclpy's default context for this test (the probe and test nodes use it), shut down
+    after it whatever happens."""
+    import rclpy
+    rclpy.init()
+    try:
+        yield rclpy
+    finally:
+        rclpy.try_shutdown()
+
+
+@pytest.fixture
+def pair_factory(procs, namespace, ros):
+    """make(...) -> tools.pair.Pair in a namespace of its own; every pair closed after the
+    test (its driver stopped, its probe destroyed; the procs fixture reaps the rest)."""
+    from tools.pair import Pair
+    made = []
+
+    def make(*args, **kw):
+        p = Pair(procs, namespace + f'_{len(made)}', *args, **kw)
+        made.append(p)
+        return p
+    try:
+        yield make
+    finally:
+        for p in made:
+            p.close()

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from rclpy.duration import Duration
 import yaml
 
 from conftest import executable, python_module, wait_for
@@ -35,11 +36,11 @@ def _types():
 
 def _rclpy_node(name, namespace):
     import rclpy
-    rclpy.init()
     return rclpy, rclpy.create_node(name, namespace=namespace)
 
 
-def test_recorded_bag_is_read_back_field_for_field_by_three_readers(procs, namespace, tmp_path):
+def test_recorded_bag_is_read_back_field_for_field_by_three_readers(procs, namespace, tmp_path,
+                                                                    ros):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -72,13 +73,13 @@ def test_recorded_bag_is_read_back_field_for_field_by_three_readers(procs, names
                 p = plain(filled(name, i * 10 + k))
                 pubs[name].publish(to_rclpy(p, T()))
                 sent[name].append(p)
-            time.sleep(0.1)
-        time.sleep(1.0)
+            time.sleep(0.1)                      # pacing: 10 Hz, distinct log times
+        for p in pubs.values():                  # every message is in the recorder's reader
+            assert p.wait_for_all_acked(Duration(seconds=10))
         rec.send_signal(signal.SIGTERM)          # SIGTERM finalises like SIGINT
         assert rec.wait(30) == 0, procs.log(rec)
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
     log = procs.log(rec)
     assert 'Traceback' not in log and 'stopped (SIGTERM)' in log, log
     # metadata.yaml: every v9 key, counts that match, several files (--max-duration)
@@ -133,7 +134,10 @@ def test_sigkill_leaves_a_bag_readable_up_to_its_last_whole_chunk(procs, namespa
     pub = procs.start(python_module('bench.bag', 'publish', '--ns', namespace, '--topics', 1,
                                     '--duration', 30), name='load')
     wait_for(lambda: 'publishing' in procs.log(pub), 30, what='the load to start')
-    time.sleep(2.5)
+    # ~2 s of 1 kHz States flushed to disk (a State is ~190 bytes of CDR, ~230 in the MCAP)
+    mcap = bag / 'killed_0.mcap'
+    wait_for(lambda: mcap.exists() and mcap.stat().st_size > 2000 * 230, 60,
+             what='the recorder to flush ~2 s of data')
     os.killpg(rec.pid, signal.SIGKILL)
     rec.wait(5)
     procs.stop(pub)
@@ -175,7 +179,8 @@ def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
     pub.wait(duration + 120)
     out = procs.log(pub).strip().splitlines()
     sent = json.loads(out[-1])['sent']
-    time.sleep(0.3)      # the load waited for every acknowledgement: all is in the reader
+    # the load waited for every acknowledgement: all is in the reader, which the recorder
+    # drains on SIGINT before it finalises the bag
     assert procs.stop(rec) == 0
     log = procs.log(rec)
     assert 'were lost' not in log and 'LOST' not in log, log[-2000:]

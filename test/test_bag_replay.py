@@ -59,8 +59,6 @@ class _Listener:
         from std_msgs.msg import String
 
         from dsdm_driver.ros_io import PolledCallbackGroup, Waiter
-        self.rclpy = rclpy
-        rclpy.init()
         self.node = rclpy.create_node('bag_listener', namespace=namespace)
         group = PolledCallbackGroup()
         q = QoSProfile(depth=10000)
@@ -87,7 +85,6 @@ class _Listener:
 
     def close(self):
         self.node.destroy_node()
-        self.rclpy.try_shutdown()
 
 
 def _decode_string(data):
@@ -100,7 +97,7 @@ def _p99(x):
     return float(np.percentile(np.abs(np.asarray(x)), 99))
 
 
-def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, namespace,
+def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, ros, namespace,
                                                                           tmp_path):
     """10 s of two topics (10 ms apart with 0..4 ms jitter) at --rate 2. The inter-message
     timing error (interval between consecutive messages minus the recorded interval / 2) has
@@ -152,7 +149,7 @@ def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, 
     print(facts)
 
 
-def test_topics_remap_start_offset_and_clock(procs, namespace, tmp_path):
+def test_topics_remap_start_offset_and_clock(procs, ros, namespace, tmp_path):
     a, b, out_topic = f'{namespace}/a', f'{namespace}/b', f'{namespace}/out'
     log = _string_bag(tmp_path / 'one', [a, b], 1.0, 0.01)
     start = min(log.values())
@@ -182,11 +179,10 @@ def test_topics_remap_start_offset_and_clock(procs, namespace, tmp_path):
     assert start + 500_000_000 <= ns[0] and ns[-1] <= max(log.values()) + 20_000_000
 
 
-def test_qos_from_bag_offers_the_recorded_profile(procs, namespace, tmp_path):
+def test_qos_from_bag_offers_the_recorded_profile(procs, ros, namespace, tmp_path):
     import rclpy
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
     fx.humble_v6(str(tmp_path / 'h'))
-    rclpy.init()
     node = rclpy.create_node('bag_qos_probe')
     try:
         seen = {}
@@ -203,7 +199,6 @@ def test_qos_from_bag_offers_the_recorded_profile(procs, namespace, tmp_path):
                      what='the replayer to leave')
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()
     assert seen[False] == (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)
     assert seen[True] == (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -234,11 +229,17 @@ def test_replays_bags_laid_out_by_rosbag2(kind, tmp_path):
             assert f'Topic: {topic} | ' in info.stdout and f'| Count: {count} |' in info.stdout
 
 
-def test_sigint_stops_a_looping_replay_cleanly(procs, tmp_path):
-    _string_bag(tmp_path / 'loop', ['/loop_a'], 0.2, 0.01)
-    rp = procs.start([executable('dsdm_driver', 'replay'), str(tmp_path / 'loop'), '--loop'],
-                     name='replay')
-    time.sleep(2.0)
+def test_sigint_stops_a_looping_replay_cleanly(procs, ros, namespace, tmp_path):
+    topic = f'{namespace}/loop_a'
+    n = len(_string_bag(tmp_path / 'loop', [topic], 0.2, 0.01))
+    ls = _Listener('/', [topic])
+    try:
+        rp = procs.start([executable('dsdm_driver', 'replay'), str(tmp_path / 'loop'), '--loop'],
+                         name='replay')
+        got = ls.collect(lambda got: len(got) > 2 * n, 60)     # it has looped
+        assert len(got) > 2 * n, (len(got), procs.log(rp))
+    finally:
+        ls.close()
     rp.send_signal(signal.SIGINT)
     rp.wait(10)
     out = procs.log(rp)
@@ -258,7 +259,6 @@ def _lockstep_run(procs, ns, bag, source):
     first; once they have found each other the driver is configured and activated, and only
     then the sim starts (lockstep, stiff object, seeded encoder noise), so sample 0 is answered
     by an active driver in every run. Returns the source's log when the sim has finished."""
-    import rclpy
     from lifecycle_msgs.msg import Transition
 
     from tools.probe import Probe
@@ -274,7 +274,6 @@ def _lockstep_run(procs, ns, bag, source):
     src = procs.start(source, name='source')
     wait_for(lambda: procs.log(rec).count('subscribed to') == 2, 60,
              what='the recorder to subscribe to dsdm/command and dsdm/state')
-    rclpy.init()
     probe = Probe(ns, {}, node_name='bag_lockstep_probe')
     try:
         wait_for(lambda: probe.node.count_subscribers(f'{ns}/dsdm/command') >= 2, 60,
@@ -283,7 +282,6 @@ def _lockstep_run(procs, ns, bag, source):
             assert probe.change_state(f'{ns}/dsdm_driver', tid), procs.log(drv)
     finally:
         probe.close()
-        rclpy.try_shutdown()
     # --wait-for /clock=2: the driver and the source follow /clock; a source that has not yet
     # discovered the new sim would miss the whole 0.35 s (wall) run. dsdm/sim/truth=1: the
     # recorder subscribes to it only once it sees the sim's publisher (once, in CI, run 1's bag
@@ -294,24 +292,34 @@ def _lockstep_run(procs, ns, bag, source):
                       name='sim')
     sim.wait(120)
     assert sim.returncode == 0, procs.log(sim)
-    time.sleep(0.5)
-    assert procs.stop(rec) == 0, procs.log(rec)
+    # the sim flushed at exit; the source and the driver flush theirs when they stop: then
+    # nothing is in flight to the recorder, which drains its reader on SIGINT
     for p in (src, drv):
         procs.stop(p)
+    assert procs.stop(rec) == 0, procs.log(rec)
     return procs.log(src)
 
 
 def _states(bag, topic):
+    """One State per sample, in order. (The driver stops after the sim, so the recording ends
+    with the State it publishes on shutdown: deactivated, stamped like the last sample; it
+    answers no sample and is left out.)"""
     from rclpy.serialization import deserialize_message
 
     from dsdm_driver.bag.reader import open_bag
     from dsdm_msgs.msg import State
     from tools.bag_msgs import plain
-    return [plain(deserialize_message(m.data, State)) for m in open_bag(str(bag)).messages(
-        [topic])]
+    out, seen = [], set()
+    for m in open_bag(str(bag)).messages([topic]):
+        s = plain(deserialize_message(m.data, State))
+        key = (s['header']['stamp']['sec'], s['header']['stamp']['nanosec'])
+        if key not in seen:
+            seen.add(key)
+            out.append(s)
+    return out
 
 
-def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, namespace,
+def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, ros, namespace,
                                                                           tmp_path):
     """Run 1: the team's commander drives the pair (tau_d = 0 until T0, then 0.02 N*m in HS
     into the stiff object; the contact triggers the down-shift; seeded encoder noise) and

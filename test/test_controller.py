@@ -50,6 +50,13 @@ class Script:
     def command(self, torque, mode, impulse=NAN, at=NAN):
         return self.c.submit_command(self.t, at, torque, mode, impulse)
 
+    def ask_high_force(self):
+        """One cycle in HS with no torque, then HF commanded: the output of that cycle."""
+        self.command(0.0, HS)
+        self.step()
+        self.command(0.0, HF)
+        return self.step()
+
 
 def closed_loop(scenario='', seconds=1.0, schedule=None, drv=None, record=None):
     """The one closed loop (tools/closed_loop.py) with the prototype's pacing;
@@ -208,10 +215,7 @@ def test_unsensed_brake_follows_the_delays():
 def test_brake_request_is_withdrawn_when_m1_speeds_up_while_engaging():
     c = ctrl()
     s = Script(c, w1=0.0)
-    s.command(0.0, HS)
-    s.step()
-    s.command(0.0, HF)
-    assert s.step().phase == C.PHASE_ENGAGING
+    assert s.ask_high_force().phase == C.PHASE_ENGAGING
     o = s.step(w1=12.0)
     assert o.phase == C.PHASE_SYNCHRONIZING and not o.brake_requested and c.counters.resyncs == 1
     o = s.step(w1=3.0)
@@ -222,10 +226,7 @@ def test_brake_request_is_withdrawn_when_m1_speeds_up_while_engaging():
 def test_abort_downshift_when_hs_is_commanded_again():
     c = ctrl()
     s = Script(c, w1=80.0)
-    s.command(0.0, HS)
-    s.step()
-    s.command(0.0, HF)
-    assert s.step().phase == C.PHASE_SYNCHRONIZING
+    assert s.ask_high_force().phase == C.PHASE_SYNCHRONIZING
     s.command(0.0, HS)
     o = s.step()
     assert o.phase == C.PHASE_HIGH_SPEED and c.counters.aborted_shifts == 1 and not o.brake_requested

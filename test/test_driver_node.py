@@ -27,195 +27,15 @@ from conftest import REPO, executable, wait_for
 
 rclpy = pytest.importorskip('rclpy')
 
-from tools.probe import Probe  # noqa: E402
-from dsdm_sim_node.sim_params import load_defaults  # noqa: E402
-from dsdm_driver.qos import HW_QOS, STATE_QOS  # noqa: E402
+from tools.pair import (DP, HF, HS, NAN, PHASE_DISABLED, PHASE_ENGAGING,  # noqa: E402
+                        PHASE_FAULT, PHASE_HF, PHASE_HS, PHASE_SYNC, PP, T0, constant, report,
+                        stamp)
 
 pytestmark = pytest.mark.integration
 
-PP, DP, SP = load_defaults()
 R2 = PP.r2
-T0 = 1.0                      # [s sim] experiments start here (the driver is idle before)
-HS, HF = 1, 2
-NAN = math.nan
-PHASE_DISABLED, PHASE_HS, PHASE_HF, PHASE_SYNC, PHASE_ENGAGING, PHASE_RELEASING, PHASE_FAULT = \
-    range(7)
 
 
-@pytest.fixture(scope='module')
-def ros():
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
-def _truth_qos():
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
-
-
-def _stamp(m) -> float:
-    return m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-
-
-def _topics():
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth, State
-    return {'state': (State, 'dsdm/state', STATE_QOS),
-            'effort': (ActuatorEffort, 'dsdm/hw/effort', HW_QOS),
-            'truth': (SimTruth, 'dsdm/sim/truth', _truth_qos()),
-            'feedback': (ActuatorFeedback, 'dsdm/hw/feedback', HW_QOS),
-            'diagnostics': (DiagnosticArray, '/diagnostics', _truth_qos()),
-            'joint_states': (JointState, 'joint_states', _truth_qos())}
-
-
-class Pair:
-    """A sim process and a driver process in one namespace, plus the probe."""
-
-    def __init__(self, procs, namespace, scenario='', duration=2.0, pacing='lockstep',
-                 driver_params=(), sim_params=(), topics=('state', 'effort', 'truth')):
-        self.procs = procs
-        self.ns = namespace
-        all_topics = _topics()
-        self.probe = Probe(namespace, {k: all_topics[k] for k in topics},
-                           clock_topic='state' if 'state' in topics else topics[0])
-        self.lockstep = pacing == 'lockstep'
-        self.sim_args = [executable('dsdm_sim_node', 'node')]
-        if self.lockstep:
-            self.sim_args += ['--duration', f'{duration:.3f}']
-            # started after the probe (see start()): sample 0 once it listens to the sim
-            waits = {'truth': 'dsdm/sim/truth=1', 'feedback': 'dsdm/hw/feedback=2'}
-            for n in topics:
-                if n in waits:
-                    self.sim_args += ['--wait-for', waits[n]]
-        self.sim_args += ['--ros-args', '-r', f'__ns:={namespace}',
-                          '-p', f'sim.pacing:={"lockstep" if self.lockstep else "realtime"}']
-        if scenario:
-            self.sim_args += ['-p', f'sim.scenario:={scenario}']
-        for kv in sim_params:
-            self.sim_args += ['-p', kv]
-        self.driver_args = [executable('dsdm_driver', 'node'), '--ros-args',
-                            '-r', f'__ns:={namespace}',
-                            '-p', f'driver.pacing:={"feedback" if self.lockstep else "realtime"}',
-                            '-p', f'driver.autostart:={"false" if self.lockstep else "true"}']
-        if self.lockstep:
-            # the sim exits after --duration: no wall-clock feedback fault while we read
-            self.driver_args += ['-p', 'use_sim_time:=true',
-                                 '-p', 'driver.feedback_wall_timeout:=30.0']
-        for kv in driver_params:
-            self.driver_args += ['-p', kv]
-        self.sim = self.driver = None
-
-    def start(self, schedule=None, timeout=60.0):
-        """Realtime: sim and driver (autostart) at once. Lockstep: the driver first; once the
-        probe and the driver have found each other, the schedule is published and the driver
-        configured and activated; only then does the sim start. (The driver answers the
-        feedback from configure on, so a sim started earlier would run, inactive driver and
-        all, while the activation is still on its way: under load, past T0.)"""
-        pr = self.probe
-        if not self.lockstep:
-            self.sim = self.procs.start(self.sim_args, name='sim')
-        self.driver = self.procs.start(self.driver_args, name='driver')
-        sim_topics = [n for n in pr.subs if n in ('truth', 'feedback')]
-        wait_for(lambda: (pr.cmd_pub.get_subscription_count() > 0 and
-                          (pr.clock_topic in sim_topics or
-                           pr.subs[pr.clock_topic].get_publisher_count() > 0)) or self._died(),
-                 timeout, what='the probe and the driver to discover each other')
-        assert not self._died(), self.logs()
-        if schedule:
-            pr.handshake(f'{self.ns}/dsdm_driver')   # no command of the burst may be lost
-            pr.play(schedule)
-        if self.lockstep:
-            from lifecycle_msgs.msg import Transition
-            for tid in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-                assert self.change_state(tid), self.logs()
-            self.sim = self.procs.start(self.sim_args, name='sim')
-        wait_for(lambda: all(pr.subs[n].get_publisher_count() > 0 for n in sim_topics) or
-                 self._died(), timeout, what='the probe to discover the sim')
-        assert not self._died(), self.logs()
-        return self
-
-    def assert_schedule_applied(self, schedule, states) -> None:
-        """Each segment of `schedule` (within the limits) is in force in the State stamped at
-        its start, with the driver active: no command was lost or applied late."""
-        by_stamp = {round(_stamp(s), 6): s for s in states}
-        checked = 0
-        for t, torque, mode, _ in schedule:
-            s = by_stamp.get(round(t, 6))
-            if s is None:
-                assert t > _stamp(states[-1]), f'no State stamped {t} s'
-                continue                               # after the end of the run
-            checked += 1
-            assert s.phase != PHASE_DISABLED, f'the driver is not active at t = {t} s: {s}'
-            assert (s.mode_commanded, s.torque_commanded) == (mode, pytest.approx(torque)), (
-                f'the command for t = {t} s ({torque} N*m, mode {mode}) is not in force at t: '
-                f'mode {s.mode_commanded}, {s.torque_commanded} N*m')
-        assert checked, 'no segment start within the run'
-
-    def change_state(self, transition_id) -> bool:
-        return self.probe.change_state(f'{self.ns}/dsdm_driver', transition_id)
-
-    def _died(self):
-        # a lockstep sim exits by itself after --duration
-        return any(p is not None and p.poll() is not None and (p is self.driver or
-                                                               not self.lockstep)
-                   for p in (self.sim, self.driver))
-
-    def wait_sim_done(self, timeout=120.0):
-        """Lockstep: the sim exits after --duration; give the recorder a moment to drain."""
-        self.sim.wait(timeout)
-        assert self.sim.returncode == 0, self.logs()
-        time.sleep(0.3)
-
-    def logs(self):
-        out = []
-        for p in (self.sim, self.driver):
-            if p is not None:
-                out.append(self.procs.log(p)[-3000:])
-        return '\n----\n'.join(out)
-
-    def close(self):
-        if self.probe is None:
-            return
-        try:
-            if self.driver is not None and self.driver.poll() is None:
-                self.procs.stop(self.driver)
-        finally:
-            self.probe.close()
-            self.probe = None
-
-
-@pytest.fixture
-def pair_factory(procs, namespace, ros):
-    made = []
-
-    def make(*args, **kw):
-        p = Pair(procs, namespace + f'_{len(made)}', *args, **kw)
-        made.append(p)
-        return p
-    yield make
-    for p in made:
-        p.close()
-
-
-def constant(torque, mode=HS, t_start=T0, t_end=None, impulse=NAN):
-    seg = [(t_start, torque, mode, impulse)]
-    if t_end is not None:
-        seg.append((t_end, torque, mode, impulse))
-    return seg
-
-
-def _report(record_property, **figures):
-    for k, v in figures.items():
-        record_property(k, v)
-    print('  ' + ', '.join(f'{k}={v:.4g}' if isinstance(v, float) else f'{k}={v}'
-                           for k, v in figures.items()))
-
-
-# ------------------------------------------------------------------------------------------------
 def test_help_lists_every_driver_parameter():
     r = subprocess.run([executable('dsdm_driver', 'node'), '--help'], capture_output=True,
                        text=True, timeout=60)
@@ -269,25 +89,25 @@ def test_contact_experiment_downshifts(pair_factory, scenario, record_property):
     pr = pair.probe
     pair.assert_schedule_applied(schedule[:1], pr.messages('state'))
     states, truth = pr.messages('state'), pr.messages('truth')
-    assert truth and _stamp(truth[0]) < T0 - 0.1, 'truth recording started too late'
+    assert truth and stamp(truth[0]) < T0 - 0.1, 'truth recording started too late'
     # the run is the deterministic experiment: at rest in HS when tau_d starts, at T0
-    s0 = next(s for s in states if _stamp(s) >= T0 - 1e-9)
-    assert abs(_stamp(s0) - T0) < 1e-6 and s0.torque_commanded == TAU_D, s0
+    s0 = next(s for s in states if stamp(s) >= T0 - 1e-9)
+    assert abs(stamp(s0) - T0) < 1e-6 and s0.torque_commanded == TAU_D, s0
     assert s0.phase == PHASE_HS and abs(s0.output_velocity) < 1e-6
     # true contact instant and brake lock instant
     first = next(m for m in truth if m.contact)
     t_contact = first.last_contact_time
-    locks = [m for m in truth if m.brake_engaged and _stamp(m) > T0]
+    locks = [m for m in truth if m.brake_engaged and stamp(m) > T0]
     assert locks, f'the brake never engaged\n{pair.logs()}'
     t_lock = locks[0].last_brake_lock_time
     assert t_contact < t_lock
     shift = t_lock - t_contact
     # |w1| < w_eps at the lock: the last true sample before it (the lock map needs w1 ~ 0)
-    before = [m for m in truth if _stamp(m) <= t_lock]
+    before = [m for m in truth if stamp(m) <= t_lock]
     w1_at_lock = before[-1].m1_velocity
     assert abs(w1_at_lock) < DP.w_eps
     # the driver's own view
-    hf = [s for s in states if s.phase == PHASE_HF and _stamp(s) > T0]
+    hf = [s for s in states if s.phase == PHASE_HF and stamp(s) > T0]
     assert hf and hf[0].contact_detected is False
     detected = next(s for s in states if s.contact_detected)
     assert all(s.fault == '' for s in states)
@@ -296,7 +116,7 @@ def test_contact_experiment_downshifts(pair_factory, scenario, record_property):
         if s.brake_requested and s.phase in (PHASE_SYNC, PHASE_ENGAGING, PHASE_HS):
             assert abs(s.m1_velocity) < DP.w_eps, s
     end = truth[-1]
-    figures = dict(contact_time=t_contact, detection_delay=_stamp(detected) - t_contact,
+    figures = dict(contact_time=t_contact, detection_delay=stamp(detected) - t_contact,
                    contact_to_engaged=shift, w1_at_lock=w1_at_lock,
                    driver_shift_duration=hf[-1].last_shift_duration,
                    final_contact_torque=-end.contact_torque)
@@ -304,18 +124,18 @@ def test_contact_experiment_downshifts(pair_factory, scenario, record_property):
         assert shift <= max_shift, figures
     if static:
         # the static contact torque settles at R2*tau_d (within 5 %)
-        tail = [-m.contact_torque for m in truth if _stamp(m) > _stamp(end) - 0.2]
+        tail = [-m.contact_torque for m in truth if stamp(m) > stamp(end) - 0.2]
         mean = sum(tail) / len(tail)
         figures['static_contact_torque'] = mean
         assert mean == pytest.approx(R2 * TAU_D, rel=0.05), figures
     else:
         # the heavy object is pushed along in HF (HS could not move it)
-        at_lock = next(m for m in truth if _stamp(m) >= t_lock)
+        at_lock = next(m for m in truth if stamp(m) >= t_lock)
         figures['object_pushed'] = end.object_position - at_lock.object_position
         assert figures['object_pushed'] > 0.3 and end.object_velocity > 0.1, figures
         # pushing: the actuator delivers what M2 can at that speed, against kinetic friction
         assert -end.contact_torque > 3.0 * 0.95
-    _report(record_property, **figures)
+    report(record_property, **figures)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -350,18 +170,18 @@ def test_constant_speed_downshift_prep_on_vs_off(pair_factory, record_property):
         pair.wait_sim_done()
         states = pair.probe.messages('state')
         pair.assert_schedule_applied(schedule, states)
-        at = next(s for s in states if _stamp(s) >= t_shift)
+        at = next(s for s in states if stamp(s) >= t_shift)
         assert at.phase in (PHASE_SYNC, PHASE_ENGAGING), at
-        before = next(s for s in states if _stamp(s) >= t_shift - 0.001)
+        before = next(s for s in states if stamp(s) >= t_shift - 0.001)
         end = states[-1]
         assert end.phase == PHASE_HF and end.shift_count >= 1, end
-        hf = next(s for s in states if s.phase == PHASE_HF and _stamp(s) > t_shift)
+        hf = next(s for s in states if s.phase == PHASE_HF and stamp(s) > t_shift)
         results[prep] = dict(shift=hf.last_shift_duration, sync=hf.last_sync_duration,
                              w_o=before.output_velocity, w1=before.m1_velocity)
         pair.close()
     on, off = results[True], results[False]
     ratio = off['shift'] / on['shift']
-    _report(record_property, prep_on_shift=on['shift'], prep_off_shift=off['shift'],
+    report(record_property, prep_on_shift=on['shift'], prep_off_shift=off['shift'],
             ratio=ratio, speed=on['w_o'], w1_prep_on=on['w1'], w1_prep_off=off['w1'])
     # about the same speed (the viscous drag differs: M1's in one case, M2's in the other)
     assert 0.85 < on['w_o'] < 1.2 and 0.85 < off['w_o'] < 1.2
@@ -396,8 +216,8 @@ def test_bad_commands_during_motion_are_rejected_or_clamped(pair_factory):
     assert end.rejected_commands == len(bad)
     assert end.clamped_commands == 2
     assert end.fault == '' and end.phase in (PHASE_HS, PHASE_SYNC, PHASE_ENGAGING, PHASE_HF)
-    assert _stamp(end) >= t_end - 0.002                           # it kept running
-    clamped = [s for s in states if abs(_stamp(s) - t_clamp) < 0.0005]
+    assert stamp(end) >= t_end - 0.002                           # it kept running
+    clamped = [s for s in states if abs(stamp(s) - t_clamp) < 0.0005]
     assert clamped and clamped[0].torque_commanded == pytest.approx(DP.m1_torque_limit)
     # the drive got torques it can apply (the driver's envelope = the drive's)
     for s in states:
@@ -412,15 +232,15 @@ def test_command_watchdog_zeroes_tau_d(pair_factory, record_property):
         constant(0.002, HS, T0, t_last))
     pair.wait_sim_done()
     states = pair.probe.messages('state')
-    live = [s for s in states if T0 <= _stamp(s) <= t_last]
+    live = [s for s in states if T0 <= stamp(s) <= t_last]
     assert live and not any(s.command_stale for s in live)
-    stale = next(s for s in states if _stamp(s) > t_last and s.command_stale)
-    delay = _stamp(stale) - t_last
-    _report(record_property, stale_after=delay)
+    stale = next(s for s in states if stamp(s) > t_last and s.command_stale)
+    delay = stamp(stale) - t_last
+    report(record_property, stale_after=delay)
     assert DP.command_timeout - 1e-9 <= delay <= DP.command_timeout + 0.005
     assert stale.torque_commanded == 0.0 and stale.mode_commanded == HS
     assert stale.phase == PHASE_HS and stale.fault == ''
-    after = [s for s in states if _stamp(s) >= _stamp(stale)]
+    after = [s for s in states if stamp(s) >= stamp(stale)]
     assert all(s.torque_commanded == 0.0 and s.command_stale for s in after)
 
 
@@ -428,23 +248,25 @@ def test_command_watchdog_zeroes_tau_d(pair_factory, record_property):
 FB_TIMEOUT_RT = 0.03   # [s] realtime test: above the scheduling stalls of a shared 2-core VM
 
 
-def _running_in_hs(pr, ns, tries=3):
-    """Wait until the driver runs in HS. The realtime sim stalls for tens of ms at start-up
-    (it builds its plant configurations on first use), which the driver rightly reports as
-    missing feedback: such a start-up fault is cleared here, before anything is measured."""
+def _running_in_hs(pr, ns, tries=3, steady=200):
+    """Wait until the driver runs in HS, `steady` states in a row. The realtime sim stalls for
+    tens of ms at start-up (it builds its plant configurations on first use), which the
+    driver rightly reports as missing feedback: such a start-up fault is cleared here, before
+    anything is measured."""
     from std_srvs.srv import Trigger
+
+    def settled():
+        last = pr.last('state', steady) if pr.count('state') >= steady else []
+        if last and last[-1].phase == PHASE_FAULT:
+            return 'fault'
+        return len(last) == steady and all(s.phase == PHASE_HS for s in last) and 'hs'
     for _ in range(tries):
         try:
-            wait_for(lambda: pr.last('state')[0].phase in (PHASE_HS, PHASE_FAULT)
-                     if pr.count('state') else False, 30, what='the driver running')
+            if wait_for(settled, 30, interval=0.1, what='the driver running') == 'hs':
+                return
         except AssertionError:
             break
-        if pr.last('state')[0].phase == PHASE_HS:
-            time.sleep(0.3)
-            if pr.last('state')[0].phase == PHASE_HS:
-                return
         pr.call(Trigger, f'{ns}/dsdm_driver/clear_fault', Trigger.Request())
-        time.sleep(0.2)
     raise AssertionError(f"driver not running in HS: {pr.last('state')}")
 
 
@@ -455,16 +277,8 @@ def _running_in_hs(pr, ns, tries=3):
 FAULT_SLACK_RT = 0.1   # [s]
 
 
-@pytest.mark.flaky(reruns=2)
-def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
-    """Realtime pacing on both sides. The sim is killed: FAULT, zero torque and the brake
-    engaged feedback_timeout (+ FAULT_SLACK_RT) after its last feedback; ~/clear_fault is
-    refused while the feedback is missing and recovers once a sim runs again. Also: diagnostics at 1 Hz,
-    ~/enable, lifecycle deactivate, a runtime parameter change."""
-    from dsdm_msgs.msg import ActuatorFeedback  # noqa: F401
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-    from std_srvs.srv import SetBool, Trigger
+def _realtime_pair(pair_factory, topics=('state', 'effort', 'feedback')):
+    """A realtime sim + driver pair running in HS at 0.001 N*m (wall-clock schedule)."""
     # sim.effort_timeout: the sim node (as of this writing) dies when its effort watchdog
     # trips at start-up before the driver is heard and then logs the stream's return
     pair = pair_factory('', pacing='realtime', sim_params=('sim.effort_timeout:=10.0',),
@@ -473,24 +287,37 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
                                        # loop skips periods (one finite difference over several
                                        # periods): that looks like a contact; not tested here
                                        'driver.auto_downshift_on_contact:=false'),
-                        topics=('state', 'effort', 'feedback', 'diagnostics', 'joint_states'))
+                        topics=topics)
     pair.start()
-    pr = pair.probe
-    ns = pair.ns
     wall_sched = [(time.time(), 0.001, HS, NAN), (time.time() + 600, 0.001, HS, NAN)]
-    pr.play(wall_sched, lead=0.05, resend=0.02, clock='wall')
-    _running_in_hs(pr, ns)
+    pair.probe.play(wall_sched, lead=0.05, resend=0.02, clock='wall')
+    _running_in_hs(pair.probe, pair.ns)
+    return pair
+
+
+def test_realtime_diagnostics_parameters_enable_and_deactivate(pair_factory):
+    """Realtime pacing, nothing timed: diagnostics at 1 Hz with the loop's figures and every
+    counter, joint_states, runtime parameters validated and applied, ~/enable, and the
+    fail-safe at once on lifecycle deactivate."""
+    from lifecycle_msgs.msg import Transition
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from std_srvs.srv import SetBool
+
+    from dsdm_driver.counters import COUNTERS
+    pair = _realtime_pair(pair_factory, ('state', 'effort', 'diagnostics', 'joint_states'))
+    pr, ns = pair.probe, pair.ns
     wait_for(lambda: pr.count('diagnostics') >= 2, 10, what='two diagnostics messages')
     diag = pr.messages('diagnostics')[-1].status[0]
     keys = {kv.key: kv.value for kv in diag.values}
     for k in ('achieved_rate_hz', 'period_jitter_std', 'overruns', 'compute_p50', 'compute_p99',
-              'fault', 'shift_count', 'rejected_commands', 'late_fraction'):
+              'fault', 'fault_code', 'late_fraction', *(e.name for e in COUNTERS)):
         assert k in keys, keys
     assert float(keys['achieved_rate_hz']) > 0.0 and keys['loop_running'] == 'true'
     js = pr.last('joint_states', 5)
     assert js and all(list(m.name) == [DP.joint_name] for m in js)
     assert len(js[-1].position) == len(js[-1].velocity) == len(js[-1].effort) == 1
-    # runtime parameters: validated, applied
+
     def set_param(name, value):
         req = SetParameters.Request(parameters=[Parameter(
             name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
@@ -499,15 +326,34 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     bad = set_param('driver.w_eps', -1.0)
     assert not bad.successful and 'w_eps' in bad.reason
     assert set_param('driver.preparation_gain', 25.0).successful
-    # ~/enable false -> fail-safe; true -> running again
+    # ~/enable false -> fail-safe; true -> running again (the loop answers both)
     r = pr.call(SetBool, f'{ns}/dsdm_driver/enable', SetBool.Request(data=False))
-    assert r.success
+    assert r.success and 'disabled' in r.message
     wait_for(lambda: any(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0
                          for e in pr.last('effort', 20)), 5, what='fail-safe efforts')
     assert pr.call(SetBool, f'{ns}/dsdm_driver/enable', SetBool.Request(data=True)).success
     _running_in_hs(pr, ns)
     assert pr.last('effort')[0].torque_enabled
-    # kill the sim
+    # lifecycle deactivate: the fail-safe goes out at once
+    n_eff = pr.count('effort')
+    assert pair.change_state(Transition.TRANSITION_DEACTIVATE)
+    wait_for(lambda: any(not e.torque_enabled and e.brake_requested
+                         for e in pr.messages('effort', n_eff)), 2,
+             what='fail-safe effort after deactivate')
+    pr.stop_playing()
+
+
+@pytest.mark.flaky(reruns=2)   # wall clock on a shared 2-core VM: the only timed test here
+def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
+    """Realtime pacing on both sides. The sim is killed: FAULT (FEEDBACK_TIMEOUT), zero torque
+    and the brake engaged feedback_timeout (+ FAULT_SLACK_RT) after its last feedback;
+    ~/clear_fault is refused while the feedback is missing and recovers once a sim runs
+    again."""
+    from std_srvs.srv import Trigger
+
+    from dsdm_driver.constants import FAULT_FEEDBACK_TIMEOUT, REACTION_FAIL_SAFE
+    pair = _realtime_pair(pair_factory)
+    pr, ns = pair.probe, pair.ns
     assert pr.last('state')[0].phase != PHASE_FAULT, pr.last('state')
     n_state = pr.count('state')
     os.killpg(pair.sim.pid, signal.SIGKILL)
@@ -515,26 +361,29 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     t_kill = time.time()
     wait_for(lambda: any(s.phase == PHASE_FAULT for s in pr.last('state', 20)), 5,
              what='FAULT after the sim was killed')
-    time.sleep(0.1)
+    wait_for(lambda: pr.count('effort') and stamp(pr.last('effort')[0]) > t_kill + 0.05, 5,
+             what='the efforts after the fault')
     # The reaction as the driver measured it: the silence its watchdog saw when it faulted
     # ("no feedback for X ms"). The probe's own view (last feedback -> first fail-safe effort
     # it received) is reported only: this probe keeps 10 samples per topic (deeper, its Python
     # executor loads the 2-core VM enough to stall the realtime pair), so when it falls behind
     # it drops samples and that figure is inflated (3 s seen once in CI).
     fault = next(s for s in pr.messages('state', n_state) if s.phase == PHASE_FAULT)
+    assert (fault.fault_code, fault.fault_reaction) == (FAULT_FEEDBACK_TIMEOUT,
+                                                        REACTION_FAIL_SAFE), fault
     m = re.search(r'no feedback for ([0-9.]+) ms', fault.fault)
     assert m, fault.fault
     silence = float(m.group(1)) * 1e-3
     fb = pr.messages('feedback')
-    last_fb = _stamp(fb[-1])
+    last_fb = stamp(fb[-1])
     assert last_fb <= t_kill + 0.001
     efforts = pr.messages('effort')
-    failsafe = next(e for e in efforts if _stamp(e) > last_fb and not e.torque_enabled)
-    _report(record_property, fault_after_silence=silence,
-            probe_last_feedback_to_failsafe=_stamp(failsafe) - last_fb)
+    failsafe = next(e for e in efforts if stamp(e) > last_fb and not e.torque_enabled)
+    report(record_property, fault_after_silence=silence,
+           probe_last_feedback_to_failsafe=stamp(failsafe) - last_fb)
     assert FB_TIMEOUT_RT <= silence <= FB_TIMEOUT_RT + FAULT_SLACK_RT
     assert failsafe.brake_requested and failsafe.m1_torque == 0.0 and failsafe.m2_torque == 0.0
-    later = [e for e in efforts if _stamp(e) > _stamp(failsafe)]
+    later = [e for e in efforts if stamp(e) > stamp(failsafe)]
     assert later and all(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0 and
                          e.m2_torque == 0.0 for e in later)
     # clear refused while the feedback is missing
@@ -544,24 +393,14 @@ def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     pair.sim = pair.procs.start(pair.sim_args, name='sim2')
     n_fb = pr.count('feedback')
     wait_for(lambda: pr.count('feedback') > n_fb + 100, 30, what='feedback from the new sim')
+
     # the new process stalls while it warms up (the driver may see a gap > feedback_timeout
     # then, and refuse): retried for a few seconds
-    deadline = time.monotonic() + 10.0
-    while True:
-        r = pr.call(Trigger, f'{ns}/dsdm_driver/clear_fault', Trigger.Request())
-        if r.success or time.monotonic() > deadline:
-            break
-        time.sleep(0.1)
-    assert r.success, r.message
+    def cleared():
+        return pr.call(Trigger, f'{ns}/dsdm_driver/clear_fault', Trigger.Request()).success
+    wait_for(cleared, 10, interval=0.1, what='~/clear_fault accepted')
     wait_for(lambda: pr.last('state')[0].phase not in (PHASE_FAULT, PHASE_DISABLED), 5,
              what='running after clear_fault')
     assert pr.last('effort')[0].torque_enabled
-    # lifecycle deactivate: the fail-safe goes out at once
-    from lifecycle_msgs.msg import Transition
-    n_eff = pr.count('effort')
-    assert pair.change_state(Transition.TRANSITION_DEACTIVATE)
-    wait_for(lambda: any(not e.torque_enabled and e.brake_requested
-                         for e in pr.messages('effort', n_eff)), 2,
-             what='fail-safe effort after deactivate')
     pr.stop_playing()
     pair.procs.stop(pair.sim)

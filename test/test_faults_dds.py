@@ -18,8 +18,8 @@ from conftest import REPO, executable, wait_for
 
 rclpy = pytest.importorskip('rclpy')
 
-from test_driver_node import (PHASE_DISABLED, PHASE_FAULT, PHASE_HF, PHASE_HS, T0,  # noqa: E402
-                              _stamp, constant, pair_factory, ros)  # noqa: F401 (fixtures)
+from tools.pair import (PHASE_DISABLED, PHASE_FAULT, PHASE_HF, PHASE_HS, T0,  # noqa: E402
+                        constant, stamp)
 
 pytestmark = pytest.mark.integration
 HS, HF = 1, 2
@@ -39,7 +39,7 @@ def _scenario_with_faults(tmp_path, faults, base='free_motion'):
 def _wait_phase(pr, phase, after=0.0, timeout=60.0):
     def seen():
         for s in pr.last('state', 50):
-            if s.phase == phase and _stamp(s) >= after:
+            if s.phase == phase and stamp(s) >= after:
                 return s
         return None
     return wait_for(seen, timeout, what=f'phase {phase} after {after} s')
@@ -80,27 +80,27 @@ def test_encoder_glitch_held_and_dropout_faults_then_clear(pair_factory, tmp_pat
     truth = pr.messages('truth')
     _limits_ok(efforts)
     # the glitch: rejected, counted, answered (an effort carries its sequence), no fault
-    g = next(s for s in states if abs(_stamp(s) - t_glitch) < 1e-6)
+    g = next(s for s in states if abs(stamp(s) - t_glitch) < 1e-6)
     assert g.rejected_feedback == 1 and g.phase == PHASE_HS and g.fault == ''
     assert g.feedback_sequence in {e.feedback_sequence for e in efforts}
     # nobody made the sim wait (later, the ~/clear_fault call wakes the loop, which may then
     # re-send its last effort: counted late by the sim, harmless)
-    assert next(m for m in truth if _stamp(m) >= t_drop - 1e-6).late_efforts == 0
+    assert next(m for m in truth if stamp(m) >= t_drop - 1e-6).late_efforts == 0
     # the dropout: no feedback for 3 periods, FAULT at the first sample after
-    stamps = [_stamp(m) for m in fbs]
+    stamps = [stamp(m) for m in fbs]
     assert not any(t_drop - 1e-6 < t < t_drop + 3 * T - 1e-6 for t in stamps)
     assert f.fault.startswith('lost 3 feedback sample')
     first = next(s for s in states if s.phase == PHASE_FAULT)
-    assert _stamp(first) == pytest.approx(t_drop + 3 * T, abs=1e-6)
+    assert stamp(first) == pytest.approx(t_drop + 3 * T, abs=1e-6)
     assert not first.torque_enabled and first.brake_requested
     # recovery after ~/clear_fault; until then the fail-safe
-    after = [s for s in states if _stamp(s) > _stamp(first) and s.phase not in
+    after = [s for s in states if stamp(s) > stamp(first) and s.phase not in
              (PHASE_FAULT, PHASE_DISABLED)]
-    fe = [e for e in efforts if _stamp(first) - 1e-9 <= _stamp(e) < _stamp(after[0]) - 1e-9]
+    fe = [e for e in efforts if stamp(first) - 1e-9 <= stamp(e) < stamp(after[0]) - 1e-9]
     assert fe and all(not e.torque_enabled and e.brake_requested for e in fe)
     assert after and after[-1].torque_enabled and after[-1].fault == ''
-    print(f'  dropout detected {1e3 * (_stamp(first) - (t_drop - T)):.1f} ms after the last '
-          f'sample; recovered at {_stamp(after[0]):.3f} s')
+    print(f'  dropout detected {1e3 * (stamp(first) - (t_drop - T)):.1f} ms after the last '
+          f'sample; recovered at {stamp(after[0]):.3f} s')
 
 
 def test_drive_restart_and_sequence_gap_over_dds(pair_factory, tmp_path):
@@ -125,15 +125,15 @@ def test_drive_restart_and_sequence_gap_over_dds(pair_factory, tmp_path):
     states, efforts = pr.messages('state'), pr.messages('effort')
     _limits_ok(efforts)
     first = next(s for s in states if s.phase == PHASE_FAULT)
-    assert _stamp(first) == pytest.approx(t_restart + 20 * T, abs=1e-6)
+    assert stamp(first) == pytest.approx(t_restart + 20 * T, abs=1e-6)
     assert first.feedback_sequence == 0                 # the restarted drive's first sample
-    resumed = next(s for s in states if _stamp(s) > _stamp(first) and s.phase not in
+    resumed = next(s for s in states if stamp(s) > stamp(first) and s.phase not in
                    (PHASE_FAULT, PHASE_DISABLED))
     assert resumed.phase == PHASE_HF and resumed.torque_enabled
-    gap = next(s for s in states if _stamp(s) >= t_gap - 1e-6 and s.phase == PHASE_FAULT)
-    assert _stamp(gap) == pytest.approx(t_gap, abs=1e-6)
-    print(f'  restart detected at its first sample ({1e3 * (_stamp(first) - t_restart):.0f} '
-          f'ms after the drive went down), resumed in HF at {_stamp(resumed):.3f} s')
+    gap = next(s for s in states if stamp(s) >= t_gap - 1e-6 and s.phase == PHASE_FAULT)
+    assert stamp(gap) == pytest.approx(t_gap, abs=1e-6)
+    print(f'  restart detected at its first sample ({1e3 * (stamp(first) - t_restart):.0f} '
+          f'ms after the drive went down), resumed in HF at {stamp(resumed):.3f} s')
 
 
 def test_brake_that_does_not_engage_m2_holds_over_dds(pair_factory):
@@ -148,23 +148,23 @@ def test_brake_that_does_not_engage_m2_holds_over_dds(pair_factory):
     pr = pair.probe
     states, efforts, truth = pr.messages('state'), pr.messages('effort'), pr.messages('truth')
     _limits_ok(efforts)
-    req = next(s for s in states if _stamp(s) >= t_hf - 1e-9 and s.brake_requested)
+    req = next(s for s in states if stamp(s) >= t_hf - 1e-9 and s.brake_requested)
     f = next(s for s in states if s.phase == PHASE_FAULT)
     from dsdm_sim_node.sim_params import load_defaults
     _, dp, _ = load_defaults()
-    assert dp.engage_timeout - 1e-6 <= _stamp(f) - _stamp(req) <= dp.engage_timeout + 0.002
+    assert dp.engage_timeout - 1e-6 <= stamp(f) - stamp(req) <= dp.engage_timeout + 0.002
     assert 'not engaged' in f.fault and f.torque_enabled and f.brake_requested
-    held = [e for e in efforts if _stamp(e) > _stamp(f)]
+    held = [e for e in efforts if stamp(e) > stamp(f)]
     assert held and all(e.torque_enabled and e.brake_requested for e in held)
-    assert not any(m.brake_engaged for m in truth if _stamp(m) >= t_hf)   # it never closed
-    at_fault = next(m for m in truth if _stamp(m) >= _stamp(f) - 1e-9)
+    assert not any(m.brake_engaged for m in truth if stamp(m) >= t_hf)   # it never closed
+    at_fault = next(m for m in truth if stamp(m) >= stamp(f) - 1e-9)
     # M2 holds: the output slows down (M1-limited without the brake, ~9 rad/s^2 on the HF
     # inertia), M1 stays near 0
     assert abs(truth[-1].output_velocity) < max(0.1, 0.5 * abs(at_fault.output_velocity))
-    assert all(abs(m.m1_velocity) < dp.w_eps for m in truth if _stamp(m) >= _stamp(f))
-    print(f'  brake fault detected {1e3 * (_stamp(f) - _stamp(req)):.0f} ms after the request; '
+    assert all(abs(m.m1_velocity) < dp.w_eps for m in truth if stamp(m) >= stamp(f))
+    print(f'  brake fault detected {1e3 * (stamp(f) - stamp(req)):.0f} ms after the request; '
           f'M2 holds: w_o {at_fault.output_velocity:.3f} -> {truth[-1].output_velocity:.3f} '
-          f'rad/s in {_stamp(truth[-1]) - _stamp(f):.2f} s')
+          f'rad/s in {stamp(truth[-1]) - stamp(f):.2f} s')
 
 
 def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pair_factory):
@@ -178,14 +178,14 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     pair = pair_factory('free_motion', duration=end, sim_params=('sim.lockstep_timeout:=0.05',))
     pair.start(constant(0.003, HS, T0, end))
     pr = pair.probe
-    wait_for(lambda: pr.count('truth') and _stamp(pr.last('truth')[0]) >= T0 + 0.3, 60,
+    wait_for(lambda: pr.count('truth') and stamp(pr.last('truth')[0]) >= T0 + 0.3, 60,
              what='the plant moving')
     pr.stop_playing()
     moving = pr.last('truth')[0]
     assert abs(moving.output_velocity) > 0.2 and not moving.brake_engaged
     os.killpg(pair.driver.pid, signal.SIGKILL)
     pair.driver.wait(5)
-    t_dead = _stamp(pr.last('truth')[0])
+    t_dead = stamp(pr.last('truth')[0])
     wait_for(lambda: pr.last('truth')[0].brake_engaged and pr.last('truth')[0].watchdog_tripped,
              60, what="the drive's watchdog to close the brake")
     n_eff = pr.count('effort')
@@ -198,20 +198,20 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     s = _wait_phase(pr, PHASE_HF, after=t_dead, timeout=60.0)
     pair.wait_sim_done()
     efforts = pr.messages('effort', n_eff)
-    truth = [m for m in pr.messages('truth') if _stamp(m) > t_dead]
+    truth = [m for m in pr.messages('truth') if stamp(m) > t_dead]
     _limits_ok(efforts)
     first_on = next(e for e in efforts if e.torque_enabled)
-    before = [e for e in efforts if _stamp(e) < _stamp(first_on)]
+    before = [e for e in efforts if stamp(e) < stamp(first_on)]
     assert len(before) >= 200 and all(not e.torque_enabled and e.brake_requested and e.m1_torque == 0.0
                                       and e.m2_torque == 0.0 for e in before)
-    assert all(m.brake_engaged for m in truth if _stamp(m) >= _stamp(before[0]))
+    assert all(m.brake_engaged for m in truth if stamp(m) >= stamp(before[0]))
     assert s.fault == '' and s.torque_enabled and s.phase == PHASE_HF
     trip = next(m for m in truth if m.watchdog_tripped)
     log = pair.procs.log(pair.driver)
     assert 'stays off until ~/enable true' in log, log
-    print(f'  drive watchdog tripped {1e3 * (_stamp(trip) - t_dead):.0f} ms (sim) after the '
+    print(f'  drive watchdog tripped {1e3 * (stamp(trip) - t_dead):.0f} ms (sim) after the '
           f'driver died; the new driver answered {len(before)} samples with the fail-safe '
-          f'until ~/enable, then HF at {_stamp(first_on):.3f} s')
+          f'until ~/enable, then HF at {stamp(first_on):.3f} s')
 
 
 # ---- parameters end-to-end on the nodes -------------------------------------------------------

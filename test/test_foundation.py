@@ -58,13 +58,12 @@ def _filled(t, seed):
 
 
 @pytest.mark.integration
-def test_every_message_type_crosses_dds(procs, namespace):
+def test_every_message_type_crosses_dds(procs, namespace, ros):
     import rclpy
     from dsdm_msgs import msg as dm
     types = [dm.Command, dm.State, dm.ActuatorFeedback, dm.ActuatorEffort, dm.SimTruth]
     echo = procs.start([sys.executable, os.path.join(REPO, 'test', 'tools', 'echo_node.py'),
                         namespace], name='echo')
-    rclpy.init()
     node = rclpy.create_node('foundation_probe', namespace=namespace)
     try:
         got = {t.__name__: [] for t in types}
@@ -98,4 +97,3 @@ def test_every_message_type_crosses_dds(procs, namespace):
         assert math.isnan(back.expected_impulse) and back.mode == dm.Command.MODE_HIGH_SPEED
     finally:
         node.destroy_node()
-        rclpy.try_shutdown()

@@ -12,11 +12,11 @@ repeated and reordered samples, non-finite values), interleaved with ~/enable to
     outside the fail-safe phases (DISABLED, FAULT);
   - every phase change is in controller.TRANSITIONS (checked on each change through the
     on_transition hook, and the controller's own illegal_transitions counter stays 0).
-The profile is derandomized (fixed examples, CI deterministic) and runs > 10,000 sequences.
+The examples come from a fixed seed (CI deterministic) and number > 10,000 sequences.
 """
 import math
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from dsdm_driver import controller as C
@@ -26,8 +26,11 @@ PP, DP, SP = load_defaults()
 T = 1.0 / DP.control_rate
 N_SEQUENCES = 10_500
 
+# A fixed seed (not derandomize, whose examples follow the test's source text): the same
+# sequences on every run and after any edit of this file.
+FUZZ_SEED = 20261215
 settings.register_profile(
-    'dsdm-fuzz', derandomize=True, max_examples=N_SEQUENCES, deadline=None,
+    'dsdm-fuzz', max_examples=N_SEQUENCES, deadline=None,
     database=None, print_blob=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 PROFILE = settings.get_profile('dsdm-fuzz')
@@ -105,6 +108,7 @@ class _Plant:
         self.brake = False          # sensed brake state, toggled now and then
 
 
+@seed(FUZZ_SEED)
 @settings(PROFILE)
 @given(seq=sequences, drv=drivers)
 def test_controller_invariants_hold_for_any_input(seq, drv):

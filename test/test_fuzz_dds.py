@@ -37,7 +37,7 @@ def _weird_float(rng):
                        rng.uniform(-0.05, 0.05), rng.uniform(-1e6, 1e6)])
 
 
-def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, namespace):
+def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, namespace, ros):
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, Command
     from tools.probe import Probe
     from dsdm_sim_node.sim_params import load_defaults
@@ -53,7 +53,6 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
                                                           drive, math.nan, math.nan))
     _, dp, _ = load_defaults()
     rng = random.Random(7)
-    rclpy.init()
     driver = procs.start([executable('dsdm_driver', 'node'), '--ros-args', '-r',
                           f'__ns:={namespace}', '-p', 'driver.pacing:=feedback',
                           '-p', 'driver.feedback_wall_timeout:=60.0'], name='driver')
@@ -139,7 +138,6 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
                           wait=rng.random() < 0.7)
             if seq >= 2**63:
                 seq = rng.randrange(10**6)
-        time.sleep(0.5)
         # the driver is alive and its loop still answers a clean sample
         assert driver.poll() is None, procs.log(driver)
         last_seq = 2**62 + 12345
@@ -171,7 +169,6 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
         assert checked > 300
     finally:
         pr.close()
-        rclpy.try_shutdown()
     assert procs.stop(driver) == 0
     log = procs.log(driver)
     assert 'Traceback' not in log and 'control loop stopped' not in log, log[-3000:]

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import math
 import re
-import time
 
 import pytest
+from rclpy.duration import Duration
 
 from conftest import executable, wait_for
 
@@ -37,7 +37,7 @@ def _counts(log: str, prefix: str) -> dict:
     return {k: float(v) for k, v in re.findall(r'(\w+)=([0-9.]+)', m[-1])}
 
 
-def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tmp_path):
+def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tmp_path, ros):
     from dsdm_driver.bag.reader import open_bag
     from tools.probe import Probe
     from dsdm_driver.qos import HW_QOS
@@ -48,7 +48,6 @@ def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tm
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag),
                        '--discovery-period', '0.1',
                        *[f'{ns}/{t}' for ns in nss for t in TOPICS]], name='record')
-    rclpy.init()
     probe = Probe(nss[0], {'truth': (SimTruth, 'dsdm/sim/truth', HW_QOS)}, clock_topic='truth')
     sims, drivers = [], []
     try:
@@ -79,17 +78,16 @@ def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tm
         for s in sims:
             s.wait(180)
             assert s.returncode == 0, procs.log(s)[-3000:]
-        time.sleep(0.5)
+        # nothing left in flight to the recorder: the sims flushed at exit, the commands are
+        # acknowledged, and each driver flushes its efforts and states when it stops
         probe.stop_playing()
         sent_cmd = len(probe.sent)
-        time.sleep(0.3)
+        assert probe.cmd_pub.wait_for_all_acked(Duration(seconds=10))
         for d in drivers:
             assert procs.stop(d) == 0, procs.log(d)[-2000:]
-        time.sleep(0.5)
         assert procs.stop(rec) == 0, procs.log(rec)[-2000:]
     finally:
         probe.close()
-        rclpy.try_shutdown()
     log = procs.log(rec)
     b = open_bag(str(bag))
     got = b.read_all()

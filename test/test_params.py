@@ -45,7 +45,7 @@ def test_prototype_file_is_complete_and_valid():
 
 def test_prototype_reproduces_the_seed_derivation():
     plant, drv = P.load_defaults(PROTO)
-    # DESIGN §3: R2^2 I2 / (R1^2 I1) ~ 425, table torques, brake holds M2 at stall.
+    # the seed's Table I: R2^2 I2 / (R1^2 I1) ~ 425, the torques, the brake holds M2 at stall
     np_ratio = plant.r2 ** 2 * plant.i2 / (plant.r1 ** 2 * plant.i1)
     assert abs(np_ratio - 425) < 1
     assert abs(plant.r1 * plant.m1_stall_torque - 2.0) < 1e-3

@@ -75,12 +75,13 @@ def test_fast_path_is_bit_identical_to_the_general_path(make_env):
 
 
 # ---- the seed's table ------------------------------------------------------------------------
-def test_spec_table_within_5_percent():
+def test_spec_table_within_0_1_percent():
+    """The README's claim: every figure of the seed's Table I within 0.1 % on the plant."""
     table = measure_spec_table(PP, SP)
     for key, row in table.items():
         if math.isnan(row['seed']):
             continue
-        assert abs(row['error_pct']) < 5.0, (key, row)
+        assert abs(row['error_pct']) < 0.1, (key, row)
     assert 220.0 < table['hs_max_velocity_m2_adding']['sim'] < 240.0
 
 

@@ -60,10 +60,15 @@ class TruthRecorder:
                 continue
             self.data.append(bytes(got[0]))
 
-    def stop(self, settle=0.3):
-        time.sleep(settle)
+    def stop(self):
+        """After the sim exited (it flushed its truth to every reader): everything is in the
+        reader's queue; take the rest here."""
         self.halt()
-        return self.data
+        while True:
+            got = self._take(self.sub)
+            if got is None:
+                return self.data
+            self.data.append(bytes(got[0]))
 
     def halt(self):
         if not self._run:
@@ -79,26 +84,25 @@ class TruthRecorder:
 
 
 @pytest.fixture
-def ros_node():
-    import rclpy
-    rclpy.init()
-    node = rclpy.create_node('sim_test_probe')
+def ros_node(ros):
+    node = ros.create_node('sim_test_probe')
     try:
         yield node
     finally:
         while _RECORDERS:                 # never destroy the node under a running recorder
             _RECORDERS.pop().halt()
         node.destroy_node()
-        rclpy.try_shutdown()
 
 
 def _run_lockstep(procs, node, ns, steps, sim_params=(), responder_args=(), timeout=180):
-    sim = procs.start(_sim_args(ns, '--max-steps', str(steps), params=sim_params), name='sim')
     rec = TruthRecorder(node, ns)
+    # the sim waits until its truth writer has matched the recorder (and settles) before
+    # sample 0, and the lockstep until the responder answers
+    sim = procs.start(_sim_args(ns, '--max-steps', str(steps), '--wait-for',
+                                'dsdm/sim/truth=1', params=sim_params), name='sim')
     wait_for(lambda: rec.sub.get_publisher_count() > 0 or sim.poll() is not None, 60,
              what='sim truth publisher')
     assert sim.poll() is None, procs.log(sim)
-    time.sleep(0.5)                     # let the sim's writer match the recorder too
     resp = _responder(procs, ns, *responder_args)
     try:
         rc = sim.wait(timeout)
@@ -320,7 +324,7 @@ def test_context_shut_down_under_the_loop_is_a_stop_not_an_error(namespace):
     th = threading.Thread(target=node.run_loop, daemon=True)
     try:
         th.start()
-        time.sleep(0.2)                    # lockstep: polling for a feedback subscriber
+        wait_for(lambda: node.waiting_for_driver, 10, what='the loop polling for a driver')
         assert not node.done.is_set()
         ctx.shutdown()
         assert node.done.wait(5.0)

@@ -20,14 +20,13 @@ import threading
 import time
 
 import rclpy
-from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
 
 from . import conversions as cv
 from .constants import FAULT_NAMES, PHASE_DISABLED, PHASE_FAULT, REACTION_M2_HOLDS
 from .controller import COMMAND_MAX_LEAD, FEEDBACK_DUPLICATE, FEEDBACK_REJECTED
+from .cycle_output import CycleOutput
 from .pacing import DeadlineLoop, LoopStats
-from .ros_io import OutputSender, Waiter, name_os_thread, take_all, take_latest
+from .ros_io import Waiter, name_os_thread, take_all, take_latest
 
 __all__ = ['ControlLoop', 'WARN_PERIOD_S', 'TRANSITION_WAIT_S']
 
@@ -49,33 +48,20 @@ class ControlLoop:
         self.ctrl = ctrl
         self.drv = drv
         self.handoff = handoff
-        self.effort_pub, self.state_pub, self.joint_pub = effort_pub, state_pub, joint_pub
         self.cmd_sub, self.fb_sub = cmd_sub, fb_sub
         self.guard = guard
         self.active = active
         self.torque_enabled = torque_enabled
         self.use_sim_time = bool(node.get_parameter('use_sim_time').value)
         self.stats = LoopStats(4096)
-        self.loop_figures = cv.LoopFigures()
-        self.state_source = cv.StateSource(ctrl, self.loop_figures)
-        self.cycles = 0
-        self.sent_effort = 0               # messages published in line (the sender counts its)
-        self.sent_state = 0
-        self.failsafe_sent = threading.Event()
-        self._effort_bytes = cv.pack_failsafe_effort(0, 0)   # re-sent as is to a duplicate
-        self._last_seq = 0
-        self._joint_msg = JointState()
-        self._joint_msg.name = [drv.joint_name]
-        self._joint_every = max(1, int(round(drv.control_rate / drv.joint_state_rate)))
+        self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub,
+                                  drv.pacing == 'realtime', self._on_slow_publish)
         self._cmds = []
         self._first_feedback = True        # the restart rule is checked once
         self._warn_t = -math.inf
         self._warned = (0, 0)
         self._faults_logged = 0
         self._running = False
-        # realtime: the messages go out from their own thread (ros_io.OutputSender)
-        self.sender = OutputSender(effort_pub, on_slow=self._on_slow_publish) \
-            if drv.pacing == 'realtime' else None
         self._thread = None
 
     # ---- the thread -------------------------------------------------------------------------
@@ -98,9 +84,7 @@ class ControlLoop:
             self.guard.trigger()
         if self._thread is not None:
             self._thread.join(timeout)
-        if self.sender is not None:
-            return self.sender.stop()
-        return True
+        return self.output.stop()
 
     def _guarded(self, target) -> None:
         name_os_thread(b'dsdm_control')     # visible in top -H, /proc/<pid>/task/*/comm
@@ -117,23 +101,14 @@ class ControlLoop:
 
     def failsafe_now(self) -> None:
         """Make sure a fail-safe effort goes out now (the loop's next cycle does it too)."""
-        self.failsafe_sent.clear()
+        self.output.failsafe_sent.clear()
         if self.guard is not None:
             self.guard.trigger()
-        if not self.failsafe_sent.wait(TRANSITION_WAIT_S):
+        if not self.output.failsafe_sent.wait(TRANSITION_WAIT_S):
             self.publish_failsafe()
 
     def publish_failsafe(self) -> None:
-        self.effort_pub.publish(cv.pack_failsafe_effort(self._last_seq, self._ros_now_ns()))
-        self.sent_effort += 1
-
-    def sent_counts(self) -> tuple[int, int]:
-        """(efforts, states) really published so far, the sender thread's included."""
-        tx = self.sender
-        if tx is None:
-            return self.sent_effort, self.sent_state
-        return (self.sent_effort + tx.sent.get(self.effort_pub, 0),
-                self.sent_state + tx.sent.get(self.state_pub, 0))
+        self.output.publish_failsafe(self._ros_now_ns())
 
     def _ros_now_ns(self) -> int:
         if self.use_sim_time:
@@ -153,7 +128,7 @@ class ControlLoop:
         loop.start()
         fb_stamp_ns = 0
         while self._running:
-            self.loop_figures.overruns += loop.wait()
+            self.output.figures.overruns += loop.wait()
             if not self._running:
                 break
             start_ns = mono_ns()
@@ -207,8 +182,7 @@ class ControlLoop:
             if status == FEEDBACK_DUPLICATE:
                 # the sim re-published a sample already answered (lockstep start-up, before it
                 # heard us): answer it again with the same effort
-                self.effort_pub.publish(self._effort_bytes)
-                self.sent_effort += 1
+                self.output.resend_effort()
                 last_fb_mono = now_ns
                 continue
             if status == FEEDBACK_REJECTED and not ctrl.held_sample:
@@ -287,37 +261,10 @@ class ControlLoop:
 
     def _publish_cycle(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
                        compute: float) -> None:
-        """Effort (stamped with the time it was computed; realtime: handed to the sender
-        thread), then State (stamped with the sample time of the feedback it answers), then
-        joint_states every N cycles."""
-        lf = self.loop_figures
-        lf.cycle_period, lf.compute_time = period, compute
-        eb = cv.pack_effort(out, effort_stamp_ns)
-        sb = cv.pack_state(self.state_source, state_stamp_ns)
-        self._effort_bytes = eb
-        self._last_seq = out.feedback_sequence
-        self.cycles += 1
-        joint = self.cycles % self._joint_every == 0
-        if joint:
-            cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
-        tx = self.sender
-        if tx is not None:
-            others = [(self.state_pub, sb)]
-            if joint:   # serialized here: the message object is reused next time
-                others.append((self.joint_pub, serialize_message(self._joint_msg)))
-            tx.submit(eb, others)
-        else:
-            self.effort_pub.publish(eb)
-            self.state_pub.publish(sb)
-            self.sent_effort += 1
-            self.sent_state += 1
-            if joint:
-                self.joint_pub.publish(self._joint_msg)
-        if not out.torque_enabled:
-            self.failsafe_sent.set()
-        if self.ctrl.counters.faults != self._faults_logged:     # an event, logged once
-            self._log_fault(out)
+        self.output.publish(out, effort_stamp_ns, state_stamp_ns, period, compute)
         cnt = self.ctrl.counters
+        if cnt.faults != self._faults_logged:      # an event, logged once
+            self._log_fault(out)
         if cnt.rejected_commands or cnt.rejected_feedback:
             self._warn_bad_input()
 
@@ -330,18 +277,13 @@ class ControlLoop:
             f'~/clear_fault): {out.fault}')
 
     def _check_restart(self, fb) -> None:
-        """On the first decoded feedback sample: a drive that reports itself disabled while
-        the plant moves has lost its previous driver under way: come up with the torque off.
-        (Disabled at rest, e.g. a cold start, is taken over as usual.)"""
+        """The restart rule, on the first decoded feedback sample (drive_lost_its_driver)."""
         if not self._first_feedback:
             return
         self._first_feedback = False
-        m = self.ctrl.model
         w1, w2, drive_enabled = cv.feedback_drive(fb)
-        w_o = m.output_velocity(w1, w2) if math.isfinite(w1) and math.isfinite(w2) else 0.0
-        moving = abs(w_o) >= max(self.drv.contact_min_speed, 0.05) or \
-            (math.isfinite(w1) and abs(w1) >= self.drv.w_eps)
-        if not drive_enabled and moving:
+        lost, w_o = drive_lost_its_driver(self.ctrl.model, self.drv, w1, w2, drive_enabled)
+        if lost:
             self.torque_enabled = False
             self.node.get_logger().warn(
                 f'the drive reports itself disabled while the plant moves (output '
@@ -351,19 +293,31 @@ class ControlLoop:
 
     def _warn_bad_input(self) -> None:
         now = time.monotonic()
-        if now - self._warn_t < WARN_PERIOD_S:
-            return
         c = self.ctrl.counters
         cur = (c.rejected_commands, c.rejected_feedback)
-        if cur != self._warned:
+        if now - self._warn_t >= WARN_PERIOD_S and cur != self._warned:
             self._warn_t = now
-            dc, df = cur[0] - self._warned[0], cur[1] - self._warned[1]
+            self.node.get_logger().warn(bad_input_report(c, self._warned))
             self._warned = cur
-            self.node.get_logger().warn(
-                f'rejected input: {dc} command(s) (non-finite torque, unknown mode, or stamped '
-                f'more than {COMMAND_MAX_LEAD:g} s ahead of the driver clock), '
-                f'{df} feedback sample(s) (undecodable, out of order, non-finite, encoder jump '
-                f'or stuck encoder) since the last warning; totals {cur[0]} / {cur[1]} '
-                f'(implausible {c.implausible_samples}, stuck {c.stuck_samples}, '
-                f'non-finite {c.nonfinite_samples}, re-based {c.encoder_rebases}, lost '
-                f'{c.lost_samples} in {c.feedback_gaps} gap(s))')
+
+
+def drive_lost_its_driver(model, drv, w1: float, w2: float, drive_enabled: bool):
+    """(lost, w_o): the first feedback sample shows the drive disabled while the plant moves
+    (its effort watchdog tripped: a previous driver stopped answering under way). Disabled at
+    rest, e.g. a cold start, is taken over as usual."""
+    w_o = model.output_velocity(w1, w2) if math.isfinite(w1) and math.isfinite(w2) else 0.0
+    moving = abs(w_o) >= max(drv.contact_min_speed, 0.05) or \
+        (math.isfinite(w1) and abs(w1) >= drv.w_eps)
+    return (not drive_enabled and moving), w_o
+
+
+def bad_input_report(c, warned: tuple) -> str:
+    """The throttled warning about rejected input since the last one (counts `warned`)."""
+    dc, df = c.rejected_commands - warned[0], c.rejected_feedback - warned[1]
+    return (f'rejected input: {dc} command(s) (non-finite torque, unknown mode, or stamped more '
+            f'than {COMMAND_MAX_LEAD:g} s ahead of the driver clock), {df} feedback sample(s) '
+            '(undecodable, out of order, non-finite, encoder jump or stuck encoder) since the '
+            f'last warning; totals {c.rejected_commands} / {c.rejected_feedback} (implausible '
+            f'{c.implausible_samples}, stuck {c.stuck_samples}, non-finite '
+            f'{c.nonfinite_samples}, re-based {c.encoder_rebases}, lost {c.lost_samples} in '
+            f'{c.feedback_gaps} gap(s))')

@@ -1,6 +1,6 @@
 """The driver's 1 Hz diagnostics: figures from the Counters record, the controller output and
-the loop's self-measurement, and their level (pure: plain dicts; conversions.py has no part in
-it, diagnostic_status() below builds the message).
+the loop's self-measurement (plain dicts, DiagnosticsWindow), their level and the message
+(diagnostic_status).
 
 Level: ERROR in a fault or when the control loop does not run; WARN when a `warn` counter of
 counters.COUNTERS (rejected, superseded commands and feedback, sync timeouts) or the missed
@@ -32,7 +32,7 @@ class DiagnosticsWindow:
         """loop: the ControlLoop (or None when not configured); head: identity figures first
         (pacing, lifecycle); extra: figures of other parts (the sender thread)."""
         window, self._t = now - self._t, now
-        cycles = loop.cycles if loop is not None else 0
+        cycles = loop.output.cycles if loop is not None else 0
         new_cycles, self._cycles = cycles - self._cycles, cycles
         o, cnt = ctrl.out, ctrl.counters
         v = dict(head)
@@ -53,7 +53,7 @@ class DiagnosticsWindow:
         for k in _PERIOD_KEYS:
             v[k] = summary.get(k, math.nan)
         v['period_jitter_std'] = v.pop('period_std')
-        overruns = loop.loop_figures.overruns if loop is not None else 0
+        overruns = loop.output.figures.overruns if loop is not None else 0
         v['overruns'] = overruns
         v.update({'command_stale': o.command_stale, 'mode': o.mode,
                   'mode_commanded': o.mode_commanded, 'torque_commanded': o.torque_commanded,

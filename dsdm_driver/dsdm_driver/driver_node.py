@@ -202,8 +202,8 @@ class DriverNode(LifecycleNode):
             self._torque_enabled = loop.torque_enabled
             loop.publish_failsafe()
             self.sent_effort, self.sent_state = (a + b for a, b in zip(
-                (self.sent_effort, self.sent_state), loop.sent_counts()))
-            flush_publishers(self.context, [loop.effort_pub], 3.0)
+                (self.sent_effort, self.sent_state), loop.output.sent_counts()))
+            flush_publishers(self.context, [loop.output.effort_pub], 3.0)
             self._loop = None
         if self._param_cb is not None:
             self.remove_on_set_parameters_callback(self._param_cb)
@@ -251,8 +251,8 @@ class DriverNode(LifecycleNode):
         head = {'pacing': ctrl.drv.pacing, 'lifecycle_active': self._active.is_set()}
         extra = {}
         if loop is not None:
-            extra['sent_effort'], extra['sent_state'] = loop.sent_counts()
-            tx = loop.sender
+            extra['sent_effort'], extra['sent_state'] = loop.output.sent_counts()
+            tx = loop.output.sender
             if tx is not None:   # realtime: the sender thread (efforts replaced, dropped)
                 extra.update({'output_tx_replaced_efforts': tx.replaced,
                               'output_tx_dropped': tx.dropped,

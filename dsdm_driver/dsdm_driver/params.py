@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, make_dataclass
 from typing import Any, Iterable, Mapping, Optional
 
 import yaml
@@ -80,32 +80,35 @@ def str_param(name, desc, choices=(), runtime=False):
 
 _f, _i, _b, _s = float_param, int_param, bool_param, str_param
 
+def _motor_specs(k: str) -> tuple[ParamSpec, ...]:
+    """The parameters each motor has (k = '1' for M1, '2' for M2), motor side."""
+    m = f'M{k}'
+    return (
+        _f(f'plant.i{k}', 'kg*m^2', f'{m} rotor inertia (motor side)', 0.0, 1.0, low_open=True),
+        _f(f'plant.b{k}', 'N*m*s/rad', f'{m} port viscous damping', 0.0, 1.0),
+        _f(f'plant.m{k}_stall_torque', 'N*m', f'{m} stall torque (torque-speed envelope at 0 '
+           'speed)', 0.0, 100.0, low_open=True),
+        _f(f'plant.m{k}_no_load_speed', 'rad/s', f'{m} no-load speed (envelope reaches 0 '
+           'torque)', 0.0, 1e5, low_open=True),
+        _f(f'plant.m{k}_coulomb_friction', 'N*m', f'{m} dry friction (0 = none)', 0.0, 100.0),
+        _i(f'plant.m{k}_encoder_ticks', 'ticks/turn', f'{m} encoder resolution', 1, 1 << 30),
+    )
+
+
 SPECS: tuple[ParamSpec, ...] = (
     # ---- plant: physics (seed §Modeling), shared by the driver's model and the sim ----
     _f('plant.r1', '-', 'overall reduction ratio M1 -> output (HS)', 1.0, 1e5),
     _f('plant.r2', '-', 'overall reduction ratio M2 -> output (HF), > r1', 1.0, 1e5),
-    _f('plant.i1', 'kg*m^2', 'M1 rotor inertia (motor side)', 0.0, 1.0, low_open=True),
-    _f('plant.i2', 'kg*m^2', 'M2 rotor inertia (motor side)', 0.0, 1.0, low_open=True),
     _f('plant.io', 'kg*m^2', 'output inertia', 0.0, 100.0, low_open=True),
-    _f('plant.b1', 'N*m*s/rad', 'M1 port viscous damping', 0.0, 1.0),
-    _f('plant.b2', 'N*m*s/rad', 'M2 port viscous damping', 0.0, 1.0),
     _f('plant.bo', 'N*m*s/rad', 'output port viscous damping', 0.0, 100.0),
-    _f('plant.m1_stall_torque', 'N*m', 'M1 stall torque (torque-speed envelope at 0 speed)',
-       0.0, 100.0, low_open=True),
-    _f('plant.m1_no_load_speed', 'rad/s', 'M1 no-load speed (envelope reaches 0 torque)',
-       0.0, 1e5, low_open=True),
-    _f('plant.m2_stall_torque', 'N*m', 'M2 stall torque', 0.0, 100.0, low_open=True),
-    _f('plant.m2_no_load_speed', 'rad/s', 'M2 no-load speed', 0.0, 1e5, low_open=True),
-    _f('plant.m1_coulomb_friction', 'N*m', 'M1 dry friction (0 = none)', 0.0, 100.0),
-    _f('plant.m2_coulomb_friction', 'N*m', 'M2 dry friction (0 = none)', 0.0, 100.0),
+    *_motor_specs('1'),
+    *_motor_specs('2'),
     _f('plant.brake_engage_delay', 's', 'brake engage request -> M1 locked', 0.0, 1.0),
     _f('plant.brake_release_delay', 's', 'brake release request -> M1 free', 0.0, 1.0),
     _f('plant.brake_holding_torque', 'N*m', 'static holding torque of the brake at M1',
        0.0, 1000.0, low_open=True),
     _f('plant.brake_slip_torque', 'N*m', 'kinetic friction torque of a slipping brake at M1',
        0.0, 1000.0, low_open=True),
-    _i('plant.m1_encoder_ticks', 'ticks/turn', 'M1 encoder resolution', 1, 1 << 30),
-    _i('plant.m2_encoder_ticks', 'ticks/turn', 'M2 encoder resolution', 1, 1 << 30),
 
     # ---- driver ----
     _f('driver.control_rate', 'Hz', 'control loop rate', 10.0, 10000.0),
@@ -164,70 +167,6 @@ SPECS: tuple[ParamSpec, ...] = (
     _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
        low_open=True),
 )
-
-
-# ------------------------------------------------------------------------------------------
-# Typed views of the sections. Field names equal the keys of the section.
-
-@dataclass(frozen=True)
-class PlantParams:
-    r1: float
-    r2: float
-    i1: float
-    i2: float
-    io: float
-    b1: float
-    b2: float
-    bo: float
-    m1_stall_torque: float
-    m1_no_load_speed: float
-    m2_stall_torque: float
-    m2_no_load_speed: float
-    m1_coulomb_friction: float
-    m2_coulomb_friction: float
-    brake_engage_delay: float
-    brake_release_delay: float
-    brake_holding_torque: float
-    brake_slip_torque: float
-    m1_encoder_ticks: int
-    m2_encoder_ticks: int
-
-    def replace(self, **changes) -> 'PlantParams':
-        return SCHEMA.replace(self, changes)
-
-
-@dataclass(frozen=True)
-class DriverParams:
-    control_rate: float
-    pacing: str
-    autostart: bool
-    m1_torque_limit: float
-    m2_torque_limit: float
-    w_eps: float
-    preparation_enabled: bool
-    preparation_gain: float
-    sync_gain: float
-    sync_timeout: float
-    sync_timeout_policy: str
-    engage_timeout: float
-    command_timeout: float
-    feedback_timeout: float
-    feedback_wall_timeout: float
-    auto_downshift_on_contact: bool
-    contact_velocity_drop: float
-    contact_window: float
-    contact_min_speed: float
-    encoder_noise_ticks: int
-    encoder_jump_ticks: int
-    max_rejected_samples: int
-    max_missing_samples: int
-    hold_gain: float
-    torque_fault_threshold: float
-    joint_name: str
-    joint_state_rate: float
-
-    def replace(self, **changes) -> 'DriverParams':
-        return SCHEMA.replace(self, changes)
 
 
 # ------------------------------------------------------------------------------------------
@@ -312,27 +251,39 @@ def _cross_check(values: Mapping[str, Any]) -> None:
 # The schema: specs, the typed section views, the cross-key checks
 
 class Schema:
-    """A set of parameter specs with the dataclass of each section and the checks between keys.
+    """A set of parameter specs, the typed view of each section, and the checks between keys.
 
-    `extended()` gives a schema with more sections (dsdm_sim_node adds `sim.*`), so every
-    package owns the parameters of its own nodes and the shared ones are defined once."""
+    The view of a section is a frozen dataclass generated from its specs (field = key, in the
+    specs' order, typed by the spec), so the table above is the only list of the keys; its
+    replace(**changes) validates. `extended()` gives a schema with more sections (dsdm_sim_node
+    adds `sim.*`) and keeps the views it already has, so every package owns the parameters of
+    its own nodes and the shared ones are defined once."""
 
-    def __init__(self, specs: Iterable[ParamSpec], sections: Mapping[str, type],
-                 cross_checks: Iterable = ()):
+    def __init__(self, specs: Iterable[ParamSpec], sections: Mapping[str, type | str],
+                 cross_checks: Iterable = (), module: str = __name__):
         self.specs: tuple[ParamSpec, ...] = tuple(specs)
         self.by_name: dict[str, ParamSpec] = {s.name: s for s in self.specs}
-        self.sections: dict[str, type] = dict(sections)
         self.cross_checks = tuple(cross_checks)
-        # the dataclasses and the specs name the same keys (cheap; checked once)
-        for sec, cls in self.sections.items():
-            want = {s.key for s in self.specs if s.section == sec}
-            have = {f.name for f in fields(cls)}
-            assert want == have, f'params schema and {cls.__name__} disagree: {want ^ have}'
+        self.sections: dict[str, type] = {
+            sec: self._view_class(cls, sec, module) if isinstance(cls, str) else cls
+            for sec, cls in sections.items()}
 
-    def extended(self, specs: Iterable[ParamSpec], sections: Mapping[str, type],
-                 cross_checks: Iterable = ()) -> 'Schema':
+    def _view_class(self, name: str, section: str, module: str) -> type:
+        schema = self
+
+        def replace(self, **changes):
+            """A copy with `changes` (keys of this section), validated."""
+            return schema.replace(self, changes)
+        cls = make_dataclass(name, [(s.key, s.kind) for s in self.specs if s.section == section],
+                             frozen=True, namespace={'replace': replace})
+        cls.__module__ = module
+        cls.__doc__ = f'The validated {section}.* parameters (fields: the schema\'s keys).'
+        return cls
+
+    def extended(self, specs: Iterable[ParamSpec], sections: Mapping[str, type | str],
+                 cross_checks: Iterable = (), module: str = __name__) -> 'Schema':
         return Schema(self.specs + tuple(specs), {**self.sections, **sections},
-                      self.cross_checks + tuple(cross_checks))
+                      self.cross_checks + tuple(cross_checks), module)
 
     def section_specs(self, sections: Iterable[str]) -> list[ParamSpec]:
         sections = tuple(sections)
@@ -404,17 +355,22 @@ def _flatten(prefix: str, tree: Any, out: dict[str, Any]) -> None:
         out[prefix] = tree
 
 
-def read_parameter_file(path: str) -> dict[str, Any]:
-    """Read a ROS 2 parameter file into a flat {dotted name: value} dict (no validation)."""
+def read_yaml(path: str, what: str = 'parameter file', error=ParameterError) -> Any:
+    """The YAML document of `path`; `error` (a ParameterError) names the file and the reason."""
     try:
         with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f)
+            return yaml.safe_load(f)
     except FileNotFoundError:
-        raise ParameterError(f'{path}: parameter file not found') from None
+        raise error(f'{path}: {what} not found') from None
     except OSError as e:
-        raise ParameterError(f'{path}: cannot read: {e.strerror}') from None
+        raise error(f'{path}: cannot read: {e.strerror}') from None
     except yaml.YAMLError as e:
-        raise ParameterError(f'{path}: not valid YAML: {e}') from None
+        raise error(f'{path}: not valid YAML: {e}') from None
+
+
+def read_parameter_file(path: str) -> dict[str, Any]:
+    """Read a ROS 2 parameter file into a flat {dotted name: value} dict (no validation)."""
+    doc = read_yaml(path)
     if not isinstance(doc, dict) or not doc:
         raise ParameterError(f'{path}: expected a ROS 2 parameter file '
                              "('/**:' -> 'ros__parameters:' -> parameters)")
@@ -441,8 +397,10 @@ def default_parameter_file() -> str:
 
 
 
-SCHEMA = Schema(SPECS, {'plant': PlantParams, 'driver': DriverParams}, (_cross_check,))
+SCHEMA = Schema(SPECS, {'plant': 'PlantParams', 'driver': 'DriverParams'}, (_cross_check,))
 SPEC_BY_NAME: dict[str, ParamSpec] = SCHEMA.by_name
+PlantParams = SCHEMA.sections['plant']       # plant.*: the physics (driver's model and sim)
+DriverParams = SCHEMA.sections['driver']     # driver.*
 
 
 def validate_value(name: str, value: Any) -> Any:

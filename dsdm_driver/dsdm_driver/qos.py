@@ -6,16 +6,23 @@ absorbs a scheduling hiccup without unbounded latency (the consumers take the ne
 """
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
-HW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+def reliable(depth: int) -> QoSProfile:
+    """Reliable, volatile, keep-last `depth`: every DSDM topic (they differ in depth only)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+HW_QOS = reliable(10)
 # Commands may be published ahead of time, stamped with the instant they take effect (see the
 # commander): a deeper queue keeps a burst of such commands until the driver takes them.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = reliable(200)
+STATE_QOS = reliable(100)
+# The sim's ground truth (dsdm/sim/truth): deep, for recorders and tests that read it after
+# the run; /clock (lockstep): the newest matters.
+TRUTH_QOS = reliable(10000)
+CLOCK_QOS = reliable(10)
 
 
 # Writer histories of the 1 kHz publishers: the topic's profile (what readers and the interface

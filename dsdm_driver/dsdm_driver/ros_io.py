@@ -1,6 +1,7 @@
 """rclpy plumbing for the 1 kHz paths: subscriptions taken by polling, not by an executor.
 
-An executor spin costs ~370 us of CPU per received message on these machines (DESIGN.md §6);
+An executor spin costs ~370 us of CPU per received message on these 2-core machines (a bare
+rclpy echo node, measured; `make bench` has the figures);
 the hot paths instead put their subscriptions in a `PolledCallbackGroup` (which no executor
 ever waits on or runs) and take messages themselves, non-blocking (`take_latest`, `take_all`)
 or with a reusable wait set (`Waiter`). Services, parameters and lifecycle transitions still go
@@ -87,6 +88,23 @@ class Waiter:
         ws.wait(timeout_ns)
         return bool(ws.get_ready_entities('subscription'))
 
+
+
+class SignalStop:
+    """SIGINT / SIGTERM end a polling loop: `running` turns false and `guard` (a guard
+    condition in the loop's wait set) is triggered, so the wait returns at once."""
+
+    def __init__(self, guard=None):
+        import signal
+        self.running = True
+        self._guard = guard
+        signal.signal(signal.SIGINT, self.stop)
+        signal.signal(signal.SIGTERM, self.stop)
+
+    def stop(self, *_):
+        self.running = False
+        if self._guard is not None:
+            self._guard.trigger()
 
 
 def flush_publishers(context, pubs, timeout_s: float) -> list[str]:

@@ -21,6 +21,8 @@ import os
 import sys
 import time
 
+from dsdm_driver.bag.analysis import from_json
+
 from .experiment import run_experiment
 
 CONTACT_SCENARIOS = (
@@ -45,8 +47,6 @@ def _first_engaged(summary):
     return None
 
 
-def _nan(x):
-    return math.nan if x is None else x
 
 
 def expected_contact_torque(scenario, r2):
@@ -70,12 +70,12 @@ def contact_table(name, res, seed_text, expected):
     lines += [
         '   contact -> HF engaged [ms]  sync [ms]  brake engaged [ms]  |w1| at lock [rad/s]  '
         'contact torque after [N*m] (expected)',
-        f'   {_ms(_nan(e["contact_to_hf"])):>26}  {_ms(_nan(e["sync_duration"])):>9}  '
-        f'{_ms(_nan(e["engage_duration"])):>18}  {_num(_nan(e["m1_speed_at_engagement"])):>20}  '
-        f'{_num(_nan(f.get("contact_torque_after_shift"))):>14} ({expected[0]:.2f} '
+        f'   {_ms(from_json(e["contact_to_hf"])):>26}  {_ms(from_json(e["sync_duration"])):>9}  '
+        f'{_ms(from_json(e["engage_duration"])):>18}  {_num(from_json(e["m1_speed_at_engagement"])):>20}  '
+        f'{_num(from_json(f.get("contact_torque_after_shift"))):>14} ({expected[0]:.2f} '
         f'{expected[1]})',
     ]
-    disp = _nan(f.get('object_displacement'))
+    disp = from_json(f.get('object_displacement'))
     if math.isfinite(disp) and abs(disp) > 1e-6:
         lines.append(f'   object pushed by {disp:.3f} rad after the shift')
     lines.append(f'   bag: {res.bag}   plots: {os.path.join(res.out_dir, "report")}')
@@ -128,9 +128,9 @@ def main(argv=None) -> int:
             if e is None:
                 lines.append(f'   {tag:12s}  FAILED: {res.error or "no completed down-shift"}')
                 continue
-            shift[tag] = _nan(e['engage_duration'])
-            lines.append(f'   {tag:12s}  {_ms(_nan(e["sync_duration"])):>19}  '
-                         f'{_ms(shift[tag]):>26}  {_num(_nan(e["m1_speed_at_engagement"])):>20}')
+            shift[tag] = from_json(e['engage_duration'])
+            lines.append(f'   {tag:12s}  {_ms(from_json(e["sync_duration"])):>19}  '
+                         f'{_ms(shift[tag]):>26}  {_num(from_json(e["m1_speed_at_engagement"])):>20}')
         if len(shift) == 2 and shift['prep_on'] > 0:
             lines.append(f'   shift with preparation is {shift["prep_off"] / shift["prep_on"]:.1f}x '
                          'shorter')

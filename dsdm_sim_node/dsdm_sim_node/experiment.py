@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -31,8 +30,10 @@ from dataclasses import dataclass, field
 
 import yaml
 
+from dsdm_driver.bag.analysis import json_ready
 from dsdm_driver.params import ParameterError
 
+from . import processes
 from .scenario import ScenarioError, list_scenarios, load_scenario
 from .sim_params import SCHEMA
 
@@ -106,28 +107,13 @@ class _Group:
 
     def start(self, name: str, args: list[str]) -> Proc:
         log = os.path.join(self.log_dir, f'{name}.log')
-        with open(log, 'wb') as out:
-            p = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, env=self.env, start_new_session=True)
-        proc = Proc(name, p, log)
+        proc = Proc(name, processes.start(args, log, self.env), log)
         self.procs.append(proc)
         return proc
 
     @staticmethod
     def stop(proc: Proc, grace: float = 10.0) -> int:
-        p = proc.popen
-        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if p.poll() is not None:
-                break
-            try:
-                os.killpg(p.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                p.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        return p.wait(5.0)
+        return processes.reap(proc.popen, grace)
 
     def stop_all(self):
         for proc in reversed(self.procs):
@@ -278,12 +264,8 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
     with open(os.path.join(out_dir, 'experiment.json'), 'w') as f:
         json.dump({'scenario': res.scenario, 'bag': bag, 'wall_time': res.wall_time,
                    'realtime': realtime, 'driver_overrides': overrides,
-                   'figures': res.figures}, f, indent=2, default=_json_nan)
+                   'figures': json_ready(res.figures)}, f, indent=2)
     return res
-
-
-def _json_nan(x):
-    return None
 
 
 def _report(bag: str, out_dir: str, ns: str):
@@ -360,9 +342,8 @@ def main(argv=None) -> int:
     if not res.ok:
         print(f'experiment {args.scenario}: FAILED: {res.error}', file=sys.stderr)
         return 1
-    from dsdm_driver.bag.analysis import shift_table
-    from dsdm_driver.bag.report import _nan
-    print(shift_table(_nan(res.summary)))
+    from dsdm_driver.bag.analysis import from_json, shift_table
+    print(shift_table(from_json(res.summary)))
     print(f'bag: {res.bag}\nreport: {os.path.join(res.out_dir, "report")}  '
           f'({res.wall_time:.1f} s wall)')
     return 0

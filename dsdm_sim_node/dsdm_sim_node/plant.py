@@ -45,6 +45,8 @@ from dsdm_driver.params import PlantParams
 
 from .environments import Environment
 
+_sat = saturate_motor_torque    # the torque-speed envelope the drive applies
+
 OPEN, LOCKED, SLIPPING = 0, 1, 2
 BRAKE_NAMES = {OPEN: 'open', LOCKED: 'locked', SLIPPING: 'slipping'}
 _ENGAGE, _RELEASE = 1, 2
@@ -175,16 +177,12 @@ class Plant:
         self._pending = 0
         self._pending_t = 0.0
         self.slip_dir = 0.0
-        # inputs of the current period
-        self.tau1_cmd = 0.0
-        self.tau2_cmd = 0.0
+        # inputs of the current period [N*m]
+        self.tau1_cmd = self.tau2_cmd = 0.0
         self.enabled = True
-        # accounting / truth
-        self.bad_inputs = 0
-        self.saturated_inputs = 0
-        self.tau1_applied = 0.0
-        self.tau2_applied = 0.0
-        self.contact_torque = 0.0
+        # accounting / truth: inputs refused or saturated; torques applied [N*m]
+        self.bad_inputs = self.saturated_inputs = 0
+        self.tau1_applied = self.tau2_applied = self.contact_torque = 0.0
         self.last_contact_time = math.nan
         self.last_brake_lock_time = math.nan
         self.last_brake_release_time = math.nan
@@ -640,15 +638,9 @@ class Plant:
              l11, l12, l21, l22) = cfg.dyn.coeffs(h)
             for _ in range(n):
                 w2 = r2 * (wo - w1 / r1)
-                # torque-speed envelope (saturate_motor_torque, inlined)
-                lim = st1 * (1.0 - abs(w1) / nl1) if tau1 * w1 > 0.0 else st1
-                if lim < 0.0:
-                    lim = 0.0
-                t1 = lim if tau1 > lim else (-lim if tau1 < -lim else tau1)
-                lim = st2 * (1.0 - abs(w2) / nl2) if tau2 * w2 > 0.0 else st2
-                if lim < 0.0:
-                    lim = 0.0
-                t2 = lim if tau2 > lim else (-lim if tau2 < -lim else tau2)
+                # torque-speed envelope (what the drive applies)
+                t1 = _sat(tau1, w1, st1, nl1)
+                t2 = _sat(tau2, w2, st2, nl2)
                 fo = r2 * t2
                 f1 = t1 - k * t2
                 nq = q + (s11 * wo + s12 * w1 + l11 * fo + l12 * f1)
@@ -671,10 +663,7 @@ class Plant:
             for _ in range(n):
                 w2 = r2 * wo
                 t1 = st1 if tau1 > st1 else (-st1 if tau1 < -st1 else tau1)
-                lim = st2 * (1.0 - abs(w2) / nl2) if tau2 * w2 > 0.0 else st2
-                if lim < 0.0:
-                    lim = 0.0
-                t2 = lim if tau2 > lim else (-lim if tau2 < -lim else tau2)
+                t2 = _sat(tau2, w2, st2, nl2)
                 fo = r2 * t2
                 nq = q + (p1 * wo + p2 * fo)
                 nwo = e * wo + g * fo
@@ -726,7 +715,12 @@ class Plant:
         self.env.advance(n * h)
         return True
 
-    def _fast_tail(self, done, h, n):
+    def _fast_tail(self, done, h, n, t, act, acc1, acc2):
+        """After `done` of n fast sub-steps: their time, contact work and torque integrals,
+        the brake timer, the environment; the rest of the period on the general path."""
+        self.t, self._acc_ct = t, act
+        self._acc_t1 += acc1
+        self._acc_t2 += acc2
         if self._pending:
             for _ in range(done):              # as the general path does, sub-step by sub-step
                 self._pending_t -= h
@@ -756,14 +750,8 @@ class Plant:
         done = 0
         for _ in range(n):
             w2 = r2 * (0.0 - w1 / r1)
-            lim = st1 * (1.0 - abs(w1) / nl1) if tau1 * w1 > 0.0 else st1
-            if lim < 0.0:
-                lim = 0.0
-            t1 = lim if tau1 > lim else (-lim if tau1 < -lim else tau1)
-            lim = st2 * (1.0 - abs(w2) / nl2) if tau2 * w2 > 0.0 else st2
-            if lim < 0.0:
-                lim = 0.0
-            t2 = lim if tau2 > lim else (-lim if tau2 < -lim else tau2)
+            t1 = _sat(tau1, w1, st1, nl1)
+            t2 = _sat(tau2, w2, st2, nl2)
             f1 = t1 + 0.0 - k * t2
             nw1 = e * w1 + g * f1
             iw1 = p1 * w1 + p2 * f1
@@ -771,17 +759,12 @@ class Plant:
             if push < -GUARD_TOL or static - push < -GUARD_TOL:
                 break
             act += h12 * (nw1 - w1) + d12 * iw1 - (r2 * t2 + 0.0) * h
-            th1 = th1 + iw1
-            w1 = nw1
-            acc1 += t1 * h
-            acc2 += t2 * h
+            th1, w1 = th1 + iw1, nw1
+            acc1, acc2 = acc1 + t1 * h, acc2 + t2 * h     # torque integrals of the period
             t += h
             done += 1
         self.theta1, self.w1 = th1, w1
-        self.t, self._acc_ct = t, act
-        self._acc_t1 += acc1
-        self._acc_t2 += acc2
-        return self._fast_tail(done, h, n)
+        return self._fast_tail(done, h, n, t, act, acc1, acc2)
 
     def _fast_carried_locked(self, h: float, n: int, cfg: _Config, carried) -> bool:
         """Brake locked, a heavy object sliding along with the output (HF pushing it): one free
@@ -803,10 +786,7 @@ class Plant:
         for _ in range(n):
             w2 = r2 * wo
             t1 = st1 if tau1 > st1 else (-st1 if tau1 < -st1 else tau1)
-            lim = st2 * (1.0 - abs(w2) / nl2) if tau2 * w2 > 0.0 else st2
-            if lim < 0.0:
-                lim = 0.0
-            t2 = lim if tau2 > lim else (-lim if tau2 < -lim else tau2)
+            t2 = _sat(tau2, w2, st2, nl2)
             fo = r2 * t2 + tenv
             nwo = e * wo + g * fo
             iwo = p1 * wo + p2 * fo
@@ -815,16 +795,11 @@ class Plant:
                     hold - abs(brake_reaction(nwo, t1, t2, tenv)) < -GUARD_TOL:
                 break
             act += tenv * h - inertia * (nwo - wo)
-            q = q + iwo
-            wo = nwo
-            acc1 += t1 * h
-            acc2 += t2 * h
+            q, wo = q + iwo, nwo
+            acc1, acc2 = acc1 + t1 * h, acc2 + t2 * h
             t += h
             done += 1
         self.q_o, self.w_o = q, wo
-        self.t, self._acc_ct = t, act
-        self._acc_t1 += acc1
-        self._acc_t2 += acc2
         if done:
             self.env.sync(q, wo)
-        return self._fast_tail(done, h, n)
+        return self._fast_tail(done, h, n, t, act, acc1, acc2)

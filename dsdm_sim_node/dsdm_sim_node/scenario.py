@@ -36,10 +36,9 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-import yaml
 
 from dsdm_driver.constants import MODE_HIGH_FORCE, MODE_HIGH_SPEED
-from dsdm_driver.params import SPEC_BY_NAME, ParameterError, validate_value
+from dsdm_driver.params import SPEC_BY_NAME, ParameterError, read_yaml, validate_value
 
 from . import environments as envs
 from . import faults as flt
@@ -301,13 +300,4 @@ def load_scenario(name: str) -> Scenario:
     if not name:
         return Scenario()
     path = resolve(name)
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f)
-    except FileNotFoundError:
-        raise ScenarioError(f'{path}: scenario file not found') from None
-    except OSError as e:
-        raise ScenarioError(f'{path}: cannot read: {e.strerror}') from None
-    except yaml.YAMLError as e:
-        raise ScenarioError(f'{path}: not valid YAML: {e}') from None
-    return validate(doc, path)
+    return validate(read_yaml(path, 'scenario file', ScenarioError), path)

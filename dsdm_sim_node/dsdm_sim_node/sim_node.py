@@ -6,7 +6,7 @@ Topics (relative, so `--ros-args -r __ns:=/arm/joint2` gives one actuator per na
   pub  dsdm/sim/truth    dsdm_msgs/SimTruth          ground truth, right after each feedback
   pub  /clock            rosgraph_msgs/Clock         lockstep only (sim.publish_clock)
 
-Pacing (sim.pacing, DESIGN.md §5):
+Pacing (sim.pacing; README, "Topics and messages"):
   lockstep  publish /clock, feedback k and truth k; wait for the effort answering k (at most
             sim.lockstep_timeout of wall time, then step without one: the effort watchdog runs on
             sim time); integrate one period; k += 1. Deterministic, faster than real time.
@@ -32,11 +32,10 @@ import traceback
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dsdm_driver import params as P
 from dsdm_driver import ros_params
-from dsdm_driver.qos import HW_QOS, writer_qos
+from dsdm_driver.qos import CLOCK_QOS, HW_QOS, TRUTH_QOS, writer_qos
 from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, flush_publishers, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
 from rclpy.utilities import remove_ros_args
@@ -49,12 +48,6 @@ from .scenario import load_scenario
 from .sim_core import SimCore
 
 
-TRUTH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
 SECTIONS = SP.SECTIONS
 WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before sample 0
 
@@ -108,6 +101,7 @@ class SimNode(Node):
 
     def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=(), **node_kwargs):
         super().__init__('dsdm_sim', **node_kwargs)
+        self.waiting_for_driver = False    # lockstep: polling for a feedback subscriber
         self.wait_wants = list(wait_for)
         self.error_text = ''
         try:
@@ -273,12 +267,14 @@ class SimNode(Node):
         core = self.core
         # a driver must be there before sample 0, or it would be lost
         t_log = time.monotonic() + 2.0
+        self.waiting_for_driver = True
         while not self.stop.is_set() and self.pub_fb.get_subscription_count() == 0:
             if time.monotonic() > t_log:
                 self.get_logger().info('lockstep: waiting for a subscriber of '
                                        'dsdm/hw/feedback')
                 t_log = float('inf')
             self.stop.wait(0.005)
+        self.waiting_for_driver = False
         answered = False
         t0 = time.perf_counter()
         steps = 0

@@ -6,7 +6,6 @@ through it); the sim node itself reads SECTIONS = ('plant', 'sim').
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Mapping, Optional
 
 from dsdm_driver import params as P
@@ -53,35 +52,8 @@ SIM_SPECS = (
 )
 
 
-@dataclass(frozen=True)
-class SimParams:
-    pacing: str
-    rate: float
-    substeps: int
-    effort_timeout: float
-    lockstep_timeout: float
-    brake_sensed: bool
-    velocity_filter_cutoff: float
-    velocity_noise: float
-    encoder_noise_ticks: int
-    latency_periods: int
-    seed: int
-    scenario: str
-    publish_clock: bool
-    fault: str
-    fault_time: float
-    fault_duration: float
-    fault_motor: str
-    fault_ticks: int
-    fault_periods: int
-    fault_delay: float
-    fault_holding_torque: float
-
-    def replace(self, **changes) -> 'SimParams':
-        return SCHEMA.replace(self, changes)
-
-
-SCHEMA = P.SCHEMA.extended(SIM_SPECS, {'sim': SimParams})
+SCHEMA = P.SCHEMA.extended(SIM_SPECS, {'sim': 'SimParams'}, module=__name__)
+SimParams = SCHEMA.sections['sim']           # sim.*, a frozen dataclass from SIM_SPECS
 
 
 def sim_params(values: Mapping[str, Any]) -> SimParams:

@@ -16,6 +16,8 @@ and jittery: absolute numbers are noise, ratios are the result):
   5. scaling: 1, 2 and 4 namespaced realtime actuator pairs at once (CPU per actuator, rates)
   6. feedback watchdog: the realtime sim SIGKILLed repeatedly (watchdog.py): fail-safe effort
      after the last feedback, vs feedback_timeout + 5 ms
+  7. the CDR codec of the 1 kHz messages (cdr.py) vs filling a generated message and
+     rclpy.serialization, per message
 Prints a table (figure, value, baseline, ratio, goal) and writes runs/bench/results.json.
 """
 from __future__ import annotations
@@ -35,6 +37,7 @@ from tools.processes import executable as _exe
 
 from . import bag as bag_bench
 from . import driver as driver_bench
+from .cdr import run_cdr_bench
 from .pingpong import run_pingpong
 from .watchdog import run_watchdog
 
@@ -194,26 +197,28 @@ def main(argv=None) -> int:
     t_start = time.monotonic()
     res = {'machine': {'cpus': os.cpu_count(), 'load_avg_at_start': os.getloadavg()}}
     step = (lambda text: print(f'[bench] {text}', flush=True))
-    step('1/6 bare rclpy ping-pong between two processes (baseline)')
+    step('1/7 bare rclpy ping-pong between two processes (baseline)')
     res['pingpong'] = run_pingpong('executor', 2000 if q else 5000)
-    step('2/6 driver at 1 kHz real time against the sim, C clock_nanosleep loop alongside '
+    step('2/7 driver at 1 kHz real time against the sim, C clock_nanosleep loop alongside '
          f'({10 if q else 30} s)')
     res['driver'] = driver_bench.run_benchmark(duration=10.0 if q else 30.0, log_dir=logdir)
-    step('2b/6 rclpy I/O floor: the driver\'s DDS traffic without the driver '
+    step('2b/7 rclpy I/O floor: the driver\'s DDS traffic without the driver '
          f'({5 if q else 10} s)')
     res['io_floor'] = io_floor(5.0 if q else 10.0, logdir)
-    step('3/6 lockstep sim + driver')
+    step('3/7 lockstep sim + driver')
     res['lockstep'] = lockstep_sim_driver(3000 if q else 10000, logdir)
-    step(f'4/6 recorder at 3 x 1 kHz topics ({5 if q else 10} s, and a take-only baseline)')
+    step(f'4/7 recorder at 3 x 1 kHz topics ({5 if q else 10} s, and a take-only baseline)')
     res['recorder'] = bag_bench.run_benchmark(duration=5.0 if q else 10.0)
     res['scaling'] = []
     for n in (1, 2, 4):
-        step(f'5/6 scaling: {n} actuator pair(s) at 1 kHz ({5 if q else 10} s)')
+        step(f'5/7 scaling: {n} actuator pair(s) at 1 kHz ({5 if q else 10} s)')
         res['scaling'].append(scaling(n, 5.0 if q else 10.0, logdir))
     kills = 3 if q else 10
-    step(f'6/6 feedback watchdog: the realtime sim killed {kills} times '
+    step(f'6/7 feedback watchdog: the realtime sim killed {kills} times '
          f'(feedback_timeout {WATCHDOG_TIMEOUT_S * 1e3:.0f} ms)')
     res['watchdog'] = run_watchdog(kills, WATCHDOG_TIMEOUT_S, logdir, verbose=False)
+    step('7/7 the CDR codec vs rclpy.serialization, per message')
+    res['cdr'] = run_cdr_bench(5000 if q else 20000)
     res['wall_time_s'] = time.monotonic() - t_start
 
     d, pp, ls, rec = res['driver'], res['pingpong'], res['lockstep'], res['recorder']
@@ -269,6 +274,10 @@ def main(argv=None) -> int:
         ('recorder bytes/s, recorded / sent', f"{_f(rec['recorder'].get('bytes_per_s'), '{:.0f}')}"
          f", {rec['recorder'].get('recorded')} / {rec['recorder']['sent']}", '', '', 'no loss'),
     ]
+    for name, v in res['cdr'].items():
+        rows.append((f'CDR {name.replace("_", " ")} [us/msg]', _f(v['codec_us'], '{:.2f}'),
+                     f"rclpy {_f(v['rclpy_us'], '{:.2f}')}",
+                     f"{_f(v['rclpy_over_codec'], '{:.1f}')}x faster", ''))
     wd = res['watchdog']
     rows.append(('sim killed -> fail-safe effort p50 / max [ms]',
                  f"{_f(1e3 * wd['reaction_p50_s'])} / {_f(1e3 * wd['reaction_max_s'])}",

@@ -35,6 +35,18 @@ TOPICS = ('dsdm/state', 'dsdm/hw/feedback', 'dsdm/hw/effort')
 
 # ---- helper process: the load -------------------------------------------------------------
 
+def _helper_node(name: str, ns: str):
+    """(rclpy, a node, {'now': stopped}) for a helper process: rclpy without its signal
+    handlers (our loops end on SIGINT / SIGTERM themselves)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop = {'now': False}
+    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__('now', True))
+    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__('now', True))
+    return rclpy, rclpy.create_node(name, namespace=ns or '/'), stop
+
+
 def publish_main(argv) -> int:
     p = argparse.ArgumentParser(prog='bench publish')
     p.add_argument('--ns', default='')
@@ -43,17 +55,10 @@ def publish_main(argv) -> int:
     p.add_argument('--topics', type=int, default=3, choices=(1, 2, 3))
     p.add_argument('--wait-subscribers', type=float, default=30.0)
     a = p.parse_args(argv)
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
     from dsdm_driver.pacing import DeadlineLoop
     from dsdm_driver.qos import HW_QOS, STATE_QOS
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    stop = {'now': False}
-    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__('now', True))
-    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__('now', True))
-    node = rclpy.create_node('dsdm_bag_load', namespace=a.ns or '/')
+    rclpy, node, stop = _helper_node('dsdm_bag_load', a.ns)
     specs = [(State, TOPICS[0], STATE_QOS, 'feedback_sequence'),
              (ActuatorFeedback, TOPICS[1], HW_QOS, 'sequence'),
              (ActuatorEffort, TOPICS[2], HW_QOS, 'feedback_sequence')][:a.topics]
@@ -102,20 +107,12 @@ def take_main(argv) -> int:
     p.add_argument('--ns', default='')
     p.add_argument('--topics', type=int, default=3)
     a = p.parse_args(argv)
-    import rclpy
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rclpy.signals import SignalHandlerOptions
-
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
+    from dsdm_driver.qos import reliable
     from dsdm_driver.ros_io import PolledCallbackGroup, Waiter
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    stop = {'now': False}
-    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__('now', True))
-    signal.signal(signal.SIGTERM, lambda *_: stop.__setitem__('now', True))
-    node = rclpy.create_node('dsdm_bag_take', namespace=a.ns or '/')
+    rclpy, node, stop = _helper_node('dsdm_bag_take', a.ns)
     group = PolledCallbackGroup()
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                     reliability=ReliabilityPolicy.RELIABLE)
+    qos = reliable(1000)
     subs = [node.create_subscription(t, name, lambda _m: None, qos, callback_group=group,
                                      raw=True)
             for t, name in zip((State, ActuatorFeedback, ActuatorEffort), TOPICS[:a.topics])]

@@ -3,7 +3,7 @@
 `ping` publishes std_msgs/UInt64 n on <ns>/ping and waits for n back on <ns>/pong; a child
 process (`pong`) echoes. Two ways of receiving, both plain rclpy:
   executor  subscription callbacks run by a SingleThreadedExecutor (spin_once in ping, spin in
-            pong): the baseline of DESIGN.md §6 (3,682 round trips/s measured there);
+            pong): the baseline of every lockstep figure of `make bench`;
   waitset   raw subscriptions in a callback group no executor takes from, read through a reusable
             wait set, the bytes echoed as they are: what the sim node and the test responder do.
 
@@ -35,7 +35,6 @@ def _qos():
 
 
 def _pong(ns: str, mode: str) -> None:
-    import signal
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -51,19 +50,13 @@ def _pong(ns: str, mode: str) -> None:
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
         else:
-            from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+            from dsdm_driver.ros_io import PolledCallbackGroup, SignalStop, Waiter, take
             sub = node.create_subscription(UInt64, 'ping', lambda m: None, _qos(),
                                            callback_group=PolledCallbackGroup(), raw=True)
             guard = node.create_guard_condition(lambda: None)
             waiter = Waiter(node.context, [sub], guard)
-            run = [True]
-
-            def stop(*_):
-                run[0] = False
-                guard.trigger()
-            signal.signal(signal.SIGINT, stop)
-            signal.signal(signal.SIGTERM, stop)
-            while run[0]:
+            stop = SignalStop(guard)
+            while stop.running:
                 got = take(sub)
                 if got is None:
                     waiter.wait(200_000_000)

@@ -69,6 +69,7 @@ class Probe:
         self._clients = {}               # (srv_type, name) -> rclpy Client, kept (see call())
         self.retried_calls = 0           # service requests sent again after no answer
         self._lock = threading.RLock()
+        self.passes = 0                  # take passes of the recording thread (sync())
         self._running = True
         self._thread = threading.Thread(target=self._run, name='probe', daemon=True)
         self._thread.start()
@@ -150,6 +151,18 @@ class Probe:
             except Exception:  # noqa: BLE001 - a closed context at shutdown
                 if self._running:
                     raise
+            self.passes += 1
+
+    def sync(self, timeout: float = 5.0) -> None:
+        """Return once everything in the readers' queues now has been recorded (two full
+        take passes of the recording thread)."""
+        until = self.passes + 2
+        self._guard.trigger()
+        deadline = time.monotonic() + timeout
+        while self.passes < until:
+            if time.monotonic() > deadline:
+                raise TimeoutError('the probe did not take its messages')
+            time.sleep(0.002)
 
     def messages(self, name: str, start: int = 0) -> list:
         """Deserialised messages recorded on `name` so far (from index `start`)."""

@@ -1,9 +1,9 @@
 """Processes that tests and benchmarks start: one way to start, stop and measure them.
 
-Every process runs in its own session (process group), its output goes to a log file, and
-`reap()` stops it and everything in its group: SIGINT (a node publishes its fail-safe and
-flushes), then SIGTERM, then SIGKILL, each after a grace period. Only processes we started are
-signalled, by the PID of their group leader.
+Starting and stopping is dsdm_sim_node.processes (what the experiment runner uses): its own
+process group, output to a log file, SIGINT -> SIGTERM -> SIGKILL of the group; only processes
+we started are signalled. Here: the test/ path for `python -m bench.x` / `tools.x`, the
+executables as `ros2 run` finds them, and CPU figures from /proc.
 """
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ import os
 import signal
 import subprocess
 import sys
+
+from dsdm_sim_node import processes as _processes
 
 TEST_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REPO = os.path.dirname(TEST_DIR)
@@ -39,35 +41,14 @@ def env(extra: dict | None = None) -> dict:
 
 def start(args, log_path: str, extra_env: dict | None = None, append: bool = False,
           **kw) -> subprocess.Popen:
-    """Start `args` in a new session, stdout and stderr to `log_path` (appended to with
-    `append`), stdin from /dev/null."""
-    with open(log_path, 'ab' if append else 'wb') as out:
-        return subprocess.Popen([str(a) for a in args], stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env=env(extra_env),
-                                start_new_session=True, **kw)
+    """Start `args` in its own process group with test/ on PYTHONPATH (env()); output to
+    `log_path` (dsdm_sim_node.processes.start)."""
+    return _processes.start(args, log_path, env(extra_env), append, **kw)
 
 
 def reap(p: subprocess.Popen, grace: float = 5.0, first=signal.SIGINT):
-    """Stop a process we started and its process group; returns its exit status."""
-    for sig, wait in ((first, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
-        if p.poll() is not None:
-            break
-        try:
-            os.killpg(p.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            p.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-    # the group may still hold children of the leader
-    try:
-        os.killpg(p.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    if p.poll() is None:
-        p.wait(2.0)
-    return p.returncode
+    """Stop a process we started and its process group (dsdm_sim_node.processes.reap)."""
+    return _processes.reap(p, grace, first)
 
 
 def kill(p: subprocess.Popen) -> None:

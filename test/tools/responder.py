@@ -12,14 +12,13 @@ Usage: responder.py [--ns NS] [--tau1 T] [--tau2 T] [--kd2 K] [--brake-at N] [--
 """
 import argparse
 import math
-import signal
 import sys
 
 import rclpy
 from rclpy.node import Node
 
 from dsdm_driver.qos import HW_QOS
-from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, take
+from dsdm_driver.ros_io import PolledCallbackGroup, SignalStop, Waiter, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback
 from dsdm_driver.cdr import EFFORT, FEEDBACK
 
@@ -41,18 +40,12 @@ def main():
     pub = node.create_publisher(ActuatorEffort, 'dsdm/hw/effort', HW_QOS)
     guard = node.create_guard_condition(lambda: None)
     waiter = Waiter(node.context, [sub], guard)
-    running = [True]
-
-    def stop(*_):
-        running[0] = False
-        guard.trigger()
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    stop = SignalStop(guard)
     node.get_logger().info('responder ready')
     answered = 0
     last_seq = -1
     try:
-        while running[0]:
+        while stop.running:
             got = take(sub)
             if got is None:
                 waiter.wait(200_000_000)

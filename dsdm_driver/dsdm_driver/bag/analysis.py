@@ -237,6 +237,16 @@ def shift_table(result: dict) -> str:
     return '\n'.join(out) + '\n'
 
 
+def from_json(obj):
+    """None -> NaN, recursively: the inverse of json_ready for the float figures (tables,
+    plots)."""
+    if isinstance(obj, dict):
+        return {k: from_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [from_json(v) for v in obj]
+    return math.nan if obj is None else obj
+
+
 def json_ready(obj):
     """NaN/inf -> None, numpy scalars -> Python, recursively."""
     if isinstance(obj, dict):

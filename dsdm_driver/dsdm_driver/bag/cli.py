@@ -82,6 +82,35 @@ def format_size(n: int) -> str:
     return f'{size:.0f} {units[i]}' if i == 0 else f'{size:.1f} {units[i]}'
 
 
+def init_ros(argv) -> dict:
+    """rclpy.init with the --ros-args of argv and our own SIGINT / SIGTERM handlers (the tools
+    run their own loops, no executor: rclpy's handler would shut the context down under
+    them). Returns {'why': None}; a signal sets 'why' to its name, and the loops stop."""
+    import signal
+
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    stop = {'why': None}
+
+    def on_signal(signum, _frame):
+        stop['why'] = signal.Signals(signum).name
+    rclpy.init(args=ros_args(argv), signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
+def open_described(prog: str, path: str):
+    """(bag, bag.describe()) of `path`, or (None, None) after one error line."""
+    from .reader import BagError, open_bag
+    try:
+        bag = open_bag(path)
+        return bag, bag.describe()
+    except BagError as e:
+        error(prog, str(e))
+        return None, None
+
+
 def guarded(prog: str):
     """Decorator for main(): an unexpected exception becomes one error line and exit 1
     (set DSDM_DEBUG=1 to see the traceback); Ctrl-C outside our own handling exits 130."""

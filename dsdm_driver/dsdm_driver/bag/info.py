@@ -14,7 +14,6 @@ import sys
 import time
 
 from . import cli
-from .reader import BagError, open_bag
 from .schema import is_service_event_topic
 
 PROG = 'info'
@@ -77,11 +76,8 @@ def parse_args(argv):
 @cli.guarded(PROG)
 def main(argv=None) -> int:
     args = parse_args(cli.user_args(argv))
-    try:
-        bag = open_bag(args.bag)
-        d = bag.describe()
-    except BagError as e:
-        cli.error(PROG, str(e))
+    bag, d = cli.open_described(PROG, args.bag)
+    if bag is None:
         return cli.EXIT_ERROR
     sys.stdout.write(format_info(d))
     sys.stdout.flush()

@@ -2,9 +2,9 @@
 a bag directory or a bare .mcap, one or several `rosbag2` metadata records).
 
 `open_bag(path)` checks what it can up front (the path exists, every file is MCAP, metadata.yaml
-parses) and raises BagError with a one-line message naming the file. `Bag.messages()` then scans
-each file linearly, record by record (no summary needed), so a file cut short by SIGKILL or a
-disk-full is read up to its last whole chunk; what went wrong is added to `Bag.problems` (file and
+parses) and raises BagError with a one-line message naming the file. `Bag.messages()` then reads
+each file linearly with mcap's StreamReader, record by record (no summary needed), so a file cut
+short by SIGKILL or a disk-full is read up to its last whole chunk; what went wrong is added to `Bag.problems` (file and
 byte offset) instead of raising, and iteration ends cleanly. Messages come out in log_time order
 (a reorder window absorbs small interleavings between chunks; files are read in bag order).
 
@@ -16,17 +16,15 @@ from __future__ import annotations
 
 import glob
 import heapq
-import io
 import os
 import re
 import struct
-import zlib
 from typing import Iterable, Iterator, NamedTuple
 
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError
 from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from . import metadata as md
 
@@ -88,122 +86,98 @@ class McapFile:
                         f'{self.messages_read} messages read before it')
 
     def scan(self, want=None) -> Iterator[tuple[Message, Channel]]:
-        """Yield (Message, Channel) in file order; `want(channel)` filters channels."""
+        """Yield (Message, Channel) in file order; `want(channel)` filters channels.
+
+        The records come from mcap's StreamReader (record by record, no summary needed), one
+        top-level record at a time (chunks emitted whole, then broken up with their CRC
+        checked), over a file that refuses short reads: so `readable_end` is the end of the
+        last whole record, and a cut or corrupt record becomes one problem naming its offset,
+        after everything before it was yielded."""
         try:
             f = open(self.path, 'rb', buffering=1 << 20)
         except OSError as e:
             self.problem = f'{self.path}: cannot open ({e.strerror})'
             return
         with f:
-            if f.read(8) != MAGIC:
-                self._fail(0, 'not an MCAP file (bad magic)')
+            records = StreamReader(_StrictFile(f), emit_chunks=True,
+                                   record_size_limit=None).records
+            footer = False
+            try:
+                for record in records:
+                    for item in self._record(record, want):
+                        self.messages_read += 1
+                        yield item
+                    self.readable_end = f.tell()
+                    footer = footer or isinstance(record, Footer)
+            except EndOfFile:
+                self._cut_short(f, footer)
                 return
-            pos = 8
-            self.readable_end = pos
-            while True:
-                hdr = f.read(9)
-                if not hdr:
-                    self.problem = (f'{self.path}: not finalised (the recording was '
-                                    f'interrupted: no summary/footer); read up to byte offset '
-                                    f'{pos}, {self.messages_read} messages')
-                    return
-                if len(hdr) < 9:
-                    self._fail(pos, 'not finalised: the file ends inside a record header')
-                    return
-                opcode, length = _HDR.unpack(hdr)
-                if length > self.size - pos - 9:
-                    self._fail(pos, f'not finalised or truncated: the file ends inside a '
-                                    f'{_opname(opcode)} record ({length} bytes, '
-                                    f'{self.size - pos - 9} present)')
-                    return
-                body = f.read(length)
-                if len(body) < length:
-                    self._fail(pos, f'truncated {_opname(opcode)} record')
-                    return
-                try:
-                    if opcode == Opcode.CHUNK:
-                        out = self._chunk(body, want)
-                    else:
-                        out = self._record(opcode, body, length, want)
-                except _Corrupt as e:
-                    self._fail(pos, f'{e} in a {_opname(opcode)} record')
-                    return
-                except (McapError, struct.error, UnicodeDecodeError, ValueError,
-                        KeyError, EOFError) as e:
-                    self._fail(pos, f'corrupt {_opname(opcode)} record ({e})')
-                    return
-                for item in out:
-                    self.messages_read += 1
-                    yield item
-                pos += 9 + length
-                self.readable_end = pos
-                if opcode == Opcode.FOOTER:
-                    tail = f.read(8)
-                    if tail != MAGIC:
-                        self._fail(pos, 'the footer is not followed by the closing magic')
-                        return
-                    self.finalised = True
-                    return
+            except (InvalidMagic, CRCValidationError, _Corrupt, McapError, struct.error,
+                    UnicodeDecodeError, ValueError, KeyError, EOFError) as e:
+                self._failed(f, footer, e)
+                return
+            self.finalised = True
 
-    def _record(self, opcode, body, length, want):
-        if opcode == Opcode.MESSAGE:
-            m = Message.read(ReadDataStream(io.BytesIO(body)), length)
-            ch = self.channels.get(m.channel_id)
+    def _record(self, record, want):
+        """The messages of one top-level record (a chunk's, broken up); registers schemas,
+        channels and rosbag2 metadata records on the way."""
+        if isinstance(record, Chunk):
+            return [item for r in breakup_chunk(record, validate_crc=True)
+                    for item in self._record(r, want)]
+        if isinstance(record, Message):
+            ch = self.channels.get(record.channel_id)
             if ch is None:
-                raise _Corrupt(f'message on unknown channel {m.channel_id}')
-            return [(m, ch)] if want is None or want(ch) else []
-        stream = ReadDataStream(io.BytesIO(body))
-        if opcode == Opcode.SCHEMA:
-            s = Schema.read(stream)
-            self.schemas.setdefault(s.id, s)
-        elif opcode == Opcode.CHANNEL:
-            c = Channel.read(stream)
-            self.channels.setdefault(c.id, c)
-        elif opcode == Opcode.METADATA:
-            m = Metadata.read(stream)
-            if m.name == 'rosbag2':
-                self.rosbag2_records.append(dict(m.metadata))
-        elif opcode == Opcode.FOOTER:
-            Footer.read(stream)
+                raise _Corrupt(f'message on unknown channel {record.channel_id}')
+            return [(record, ch)] if want is None or want(ch) else []
+        if isinstance(record, Schema):
+            self.schemas.setdefault(record.id, record)
+        elif isinstance(record, Channel):
+            self.channels.setdefault(record.id, record)
+        elif isinstance(record, Metadata) and record.name == 'rosbag2':
+            self.rosbag2_records.append(dict(record.metadata))
         return ()
 
-    def _chunk(self, body, want):
-        try:
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-            data = _decompress(chunk)
-        except _Corrupt:
-            raise
-        except Exception as e:  # noqa: BLE001 - any decompression failure is corruption here
-            raise _Corrupt(f'undecodable data ({e.__class__.__name__}: {e})') from None
-        if len(data) != chunk.uncompressed_size:
-            raise _Corrupt('corrupt data (wrong uncompressed size)')
-        if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
-            raise _Corrupt('corrupt data (CRC mismatch)')
-        n = len(data)
-        stream = ReadDataStream(io.BytesIO(data))
-        out = []
-        schemas, channels = self.schemas, self.channels
-        while stream.count < n:
-            opcode = stream.read1()
-            length = stream.read8()
-            if length > n - stream.count:
-                raise _Corrupt('corrupt data (a record runs past the chunk end)')
-            if opcode == Opcode.MESSAGE:
-                m = Message.read(stream, length)
-                ch = channels.get(m.channel_id)
-                if ch is None:
-                    raise _Corrupt(f'corrupt data (message on unknown channel {m.channel_id})')
-                if want is None or want(ch):
-                    out.append((m, ch))
-            elif opcode == Opcode.SCHEMA:
-                s = Schema.read(stream)
-                schemas.setdefault(s.id, s)
-            elif opcode == Opcode.CHANNEL:
-                c = Channel.read(stream)
-                channels.setdefault(c.id, c)
+    def _record_at(self, f, offset: int):
+        """(opcode name, declared length or None) of the record starting at `offset`."""
+        f.seek(offset)
+        head = f.read(9)
+        if len(head) < 9:
+            return None, None
+        opcode, length = _HDR.unpack(head)
+        return _opname(opcode), length
+
+    def _cut_short(self, f, footer: bool) -> None:
+        pos = self.readable_end
+        if footer:
+            self._fail(pos, 'the footer is not followed by the closing magic')
+        elif pos == 0:
+            self._fail(0, 'not an MCAP file (no magic)')
+        elif pos >= self.size:
+            self.problem = (f'{self.path}: not finalised (the recording was interrupted: no '
+                            f'summary/footer); read up to byte offset {pos}, '
+                            f'{self.messages_read} messages')
+        else:
+            name, length = self._record_at(f, pos)
+            if name is None:
+                self._fail(pos, 'not finalised: the file ends inside a record header')
             else:
-                stream.read(length)
-        return out
+                self._fail(pos, f'not finalised or truncated: the file ends inside a {name} '
+                                f'record ({length} bytes, {self.size - pos - 9} present)')
+
+    def _failed(self, f, footer: bool, e: Exception) -> None:
+        pos = self.readable_end
+        if isinstance(e, InvalidMagic):
+            self._fail(pos, 'the footer is not followed by the closing magic' if footer
+                       else 'not an MCAP file (bad magic)')
+            return
+        name, _ = self._record_at(f, pos)
+        if isinstance(e, CRCValidationError):
+            what = 'corrupt data (CRC mismatch)'
+        elif isinstance(e, _Corrupt):
+            what = str(e)
+        else:
+            what = f'corrupt record ({type(e).__name__}: {e})'
+        self._fail(pos, f'{what} in a {name} record')
 
     # ---- summary (finalised files only) ---------------------------------------------------
     def read_summary(self):
@@ -243,17 +217,18 @@ def _opname(opcode: int) -> str:
         return f'unknown (opcode 0x{opcode:02x})'
 
 
-def _decompress(chunk: Chunk) -> bytes:
-    if chunk.compression == '':
-        return chunk.data
-    if chunk.compression == 'zstd':
-        import zstandard
-        return zstandard.ZstdDecompressor().decompress(chunk.data,
-                                                       max_output_size=chunk.uncompressed_size)
-    if chunk.compression == 'lz4':
-        import lz4.frame
-        return lz4.frame.decompress(chunk.data)
-    raise _Corrupt(f'unsupported chunk compression {chunk.compression!r}')
+class _StrictFile:
+    """A binary file whose read(n) gives n bytes or raises EndOfFile (never fewer): a record
+    cut short then fails where it starts instead of being read with part of its data."""
+
+    def __init__(self, f):
+        self._f = f
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if n > 0 and len(data) < n:
+            raise EndOfFile()
+        return data
 
 
 def _file_index(path: str) -> tuple:

@@ -5,7 +5,7 @@
 Topic types come from the graph (a topic is subscribed once a publisher of an installed type
 appears; discovery repeats every `--discovery-period`). Subscriptions are RAW (the CDR bytes as
 sent, never deserialised) in a PolledCallbackGroup and are drained with take_all after a Waiter
-wakes up, so no executor runs per message (DESIGN §6). Each batch is written in receive-time
+wakes up, so no executor runs per message (ros_io.py says why). Each batch is written in receive-time
 order with log_time = received_timestamp and publish_time = source_timestamp (rmw, ns since
 epoch). QoS requested like rosbag2 (reliable / transient_local only when every publisher offers
 it) with a deep keep-last history (`--qos-depth`), and the publishers' offered profiles and type
@@ -18,7 +18,6 @@ readable by `info` / `replay` up to its last whole chunk (chunks are flushed eve
 """
 from __future__ import annotations
 
-import signal
 import sys
 import time
 
@@ -219,7 +218,6 @@ def default_output_name() -> str:
 def main(argv=None) -> int:
     args = parse_args(cli.user_args(argv))
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     out = args.output or default_output_name()
     try:
@@ -231,16 +229,7 @@ def main(argv=None) -> int:
         cli.error(PROG, str(e))
         return cli.EXIT_ERROR
 
-    stop = {'why': None}
-
-    def on_signal(signum, _frame):
-        stop['why'] = signal.Signals(signum).name
-
-    # Our own loop, no executor: rclpy's handler would shut the context down under us.
-    rclpy.init(args=cli.ros_args(argv),
-               signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = cli.init_ros(argv)           # our own loop, no executor
     Recorder = _make_node_class()
     node = None
     rc = cli.EXIT_OK

@@ -20,14 +20,12 @@ from __future__ import annotations
 
 import collections
 import math
-import signal
 import struct
 import sys
 import time
 
 from . import cli
 from . import schema as sc
-from .reader import BagError, open_bag
 
 PROG = 'replay'
 DEFAULT_DEPTH = 100
@@ -258,6 +256,18 @@ def _make_node_class():
                     wake = min(wake, tick)
                 self._sleep_until_ns(wake)
 
+        def _publisher(self, m, wanted, cache):
+            """The publisher of message m's topic (cached), or None: not wanted or not
+            playable."""
+            if wanted is not None and m.topic not in wanted:
+                return None
+            pub = cache.get(m.topic)
+            if pub is None:
+                pub = self.publisher_for(m.topic, m.type)
+                if pub is not None:
+                    cache[m.topic] = pub
+            return pub
+
         def play_once(self, start_time) -> bool:
             """One pass over the bag; False when stopped by a signal."""
             rate = self.args.rate
@@ -269,14 +279,9 @@ def _make_node_class():
                     t_bag0 = start_time if start_time is not None else m.log_time
                     t_wall0 = time.monotonic_ns()
                     self.next_clock = t_wall0
-                if wanted is not None and m.topic not in wanted:
-                    continue
-                pub = pub_raw.get(m.topic)
+                pub = self._publisher(m, wanted, pub_raw)
                 if pub is None:
-                    pub = self.publisher_for(m.topic, m.type)
-                    if pub is None:
-                        continue
-                    pub_raw[m.topic] = pub
+                    continue
                 target = t_wall0 + int((m.log_time - t_bag0) / rate)
                 self._sleep_until(target, t_wall0, t_bag0)
                 if self.stop['why']:
@@ -301,14 +306,10 @@ def _make_node_class():
             for m in self.bag.messages(start_time=start_time):
                 if log0 is None:
                     log0 = m.log_time
-                if wanted is not None and m.topic not in wanted:
-                    continue
-                pub = pub_raw.get(m.topic)
+                pub = self._publisher(m, wanted, pub_raw)
                 if pub is None:
-                    pub = self.publisher_for(m.topic, m.type)
-                    if pub is None:
-                        continue
-                    pub_raw[m.topic] = pub
+                    continue
+                if m.topic not in stamped:
                     stamped[m.topic] = sc.has_header_first(m.type)
                 due = _header_stamp_ns(m.data) if stamped[m.topic] else None
                 while not self.stop['why']:
@@ -346,23 +347,11 @@ def _make_node_class():
 @cli.guarded(PROG)
 def main(argv=None) -> int:
     args = parse_args(cli.user_args(argv))
-    try:
-        bag = open_bag(args.bag)
-        d = bag.describe()
-    except BagError as e:
-        cli.error(PROG, str(e))
+    bag, d = cli.open_described(PROG, args.bag)
+    if bag is None:
         return cli.EXIT_ERROR
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    stop = {'why': None}
-
-    def on_signal(signum, _frame):
-        stop['why'] = signal.Signals(signum).name
-
-    rclpy.init(args=cli.ros_args(argv),
-               signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = cli.init_ros(argv)
     Replayer = _make_node_class()
     node = None
     rc = cli.EXIT_OK

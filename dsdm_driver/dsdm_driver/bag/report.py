@@ -23,7 +23,7 @@ import sys
 import numpy as np
 
 from . import cli
-from .analysis import PHASE_NAMES, analyse_columns, json_ready, shift_table
+from .analysis import PHASE_NAMES, analyse_columns, from_json, json_ready, shift_table
 from .reader import Bag, BagError, open_bag
 
 PROG = 'report'
@@ -200,14 +200,14 @@ def write_report(bag_path: str, out_dir: str | None = None, namespace: str | Non
     out_dir = out_dir or (os.path.abspath(bag_path).rstrip('/') + '_report')
     os.makedirs(out_dir, exist_ok=True)
     written = []
-    table = shift_table(_nan(result))
+    table = shift_table(from_json(result))
     with open(os.path.join(out_dir, 'shifts.txt'), 'w') as f:
         f.write(table)
     written.append('shifts.txt')
     with open(os.path.join(out_dir, 'summary.json'), 'w') as f:
         json.dump(result, f, indent=2)
     written.append('summary.json')
-    res_nan = _nan(result)
+    res_nan = from_json(result)
     _plot(state, truth, res_nan, os.path.join(out_dir, 'overview.png'),
           title=f'{os.path.basename(bag.path.rstrip("/"))}: {found["state"]}')
     written.append('overview.png')
@@ -220,15 +220,6 @@ def write_report(bag_path: str, out_dir: str | None = None, namespace: str | Non
               title=f'down-shift {ev["index"]} ({ev["trigger"]}, {ev["outcome"]})')
         written.append(name)
     return result, [os.path.join(out_dir, w) for w in written]
-
-
-def _nan(obj):
-    """None -> NaN (inverse of json_ready for the float fields used by table and plots)."""
-    if isinstance(obj, dict):
-        return {k: _nan(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_nan(v) for v in obj]
-    return math.nan if obj is None else obj
 
 
 def parse_args(argv):
@@ -251,7 +242,7 @@ def main(argv=None) -> int:
     except OSError as e:
         cli.error(PROG, f'cannot write the report: {e}')
         return cli.EXIT_ERROR
-    sys.stdout.write(shift_table(_nan(result)))
+    sys.stdout.write(shift_table(from_json(result)))
     s = result['summary']
     cli.say(PROG, f'{s["downshifts"]} down-shifts ({s["downshifts_engaged"]} engaged), '
                   f'{s["upshifts"]} up-shifts; wrote {", ".join(files)}')
