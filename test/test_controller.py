@@ -151,7 +151,7 @@ def test_preparation_leaves_the_output_trajectory_within_1_percent():
 # ---- the phase machine --------------------------------------------------------------------------
 def test_downshift_and_upshift_sequence_and_timings():
     c = ctrl()
-    s = Script(c, w1=50.0, w2=100.0)
+    s = Script(c, w1=25.0, w2=50.0)                   # w_o 1.19 rad/s: HF can hold it
     s.command(0.0, HS)
     assert s.step().phase == C.PHASE_HIGH_SPEED
     s.command(0.01, HF)
@@ -225,7 +225,7 @@ def test_brake_request_is_withdrawn_when_m1_speeds_up_while_engaging():
 
 def test_abort_downshift_when_hs_is_commanded_again():
     c = ctrl()
-    s = Script(c, w1=80.0)
+    s = Script(c, w1=15.0)
     assert s.ask_high_force().phase == C.PHASE_SYNCHRONIZING
     s.command(0.0, HS)
     o = s.step()
@@ -321,8 +321,10 @@ def test_drive_that_disables_itself_is_a_fault():
 
 @pytest.mark.parametrize('policy', ['stay_high_speed', 'fault'])
 def test_sync_timeout_policy(policy):
-    c = ctrl(sync_timeout_policy=policy, sync_timeout=0.05)
-    s = Script(c, w1=200.0, w2=480.0)       # M2 near its top speed: w1 cannot come down
+    # w_o 0.87 rad/s (HF can hold it), but the scripted w1 does not follow the torques (the
+    # torque residual, which would call that a lost motor, is off here)
+    c = ctrl(sync_timeout_policy=policy, sync_timeout=0.05, torque_fault_threshold=0.0)
+    s = Script(c, w1=20.0, w2=0.0)
     s.command(0.0, HS)
     s.step()
     s.command(0.0, HF)
@@ -347,6 +349,45 @@ def test_sync_timeout_policy(policy):
     s.step()
     s.command(0.0, HF)
     assert s.step().phase == C.PHASE_SYNCHRONIZING      # the next request tries again
+    if policy == 'stay_high_speed':
+        notes = [text for _, text in c.take_notes()]
+        assert len(notes) == 1 and 'sync_timeout' in notes[0] and c.take_notes() == []
+
+
+def test_hf_request_faster_than_hf_can_hold_is_deferred_until_the_output_slows():
+    """HF commanded at 16 rad/s of output speed (w1 = 200 rad/s, M2 at 480): with w1 = 0 the
+    output speed is w2/R2, and M2 cannot reach 474*16 rad/s: the shift would only time out.
+    It is deferred (counted, noted once with the speeds), and starts once the output slowed
+    below M2's no-load speed / R2."""
+    c = ctrl()
+    top = c.machine.hf_top_speed          # M2's no-load speed / R2 + the estimate's noise
+    assert top == pytest.approx(PP.m2_no_load_speed / PP.r2 +
+                                0.5 * C.contact_drop_floor(PP, DP))
+    s = Script(c, w1=350.0, w2=480.0)
+    s.command(0.0, HS)
+    s.step()
+    for _ in range(50):
+        s.command(0.0, HF)
+        o = s.step()
+        assert o.phase == C.PHASE_HIGH_SPEED and not o.brake_requested
+    assert c.counters.deferred_shifts == 1 and c.counters.sync_timeouts == 0
+    notes = c.take_notes()
+    assert len(notes) == 1 and 'deferred' in notes[0][1] and f'{top:.3f}' in notes[0][1]
+    for _ in range(3):                                   # slowed: w_o below the top speed
+        s.command(0.0, HF)
+        o = s.step(w1=10.0, w2=400.0)
+    assert o.phase in (C.PHASE_SYNCHRONIZING, C.PHASE_ENGAGING), o.output_velocity
+    assert c.counters.deferred_shifts == 1
+
+
+def test_an_aborted_shift_is_noted_with_its_reason():
+    c = ctrl()
+    s = Script(c, w1=15.0)
+    assert s.ask_high_force().phase == C.PHASE_SYNCHRONIZING
+    s.command(0.0, HS)
+    assert s.step().phase == C.PHASE_HIGH_SPEED
+    (t, text), = c.take_notes()
+    assert 'aborted' in text and 'HIGH_SPEED commanded again' in text
 
 
 def test_engage_timeout_is_a_fault():

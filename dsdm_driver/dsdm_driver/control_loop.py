@@ -235,9 +235,16 @@ class ControlLoop:
                 req.answer(self.ctrl.clear_fault(t) if feedback_fresh else
                            (False, 'feedback still missing: the fault stays latched'))
             elif req.kind == 'enable':
-                self.torque_enabled = bool(req.args[0])
-                req.answer((True, 'torque enabled' if self.torque_enabled else
-                            'torque disabled: zero torque, brake engaged'))
+                req.answer(self._enable(bool(req.args[0])))
+
+    def _enable(self, on: bool) -> tuple[bool, str]:
+        """~/enable: refused while faulted (the fault stays latched until ~/clear_fault)."""
+        o = self.ctrl.out
+        if on and self.ctrl.phase == PHASE_FAULT:
+            return False, (f'refused: faulted ({FAULT_NAMES.get(o.fault_code, o.fault_code)}: '
+                           f'{o.fault}); call ~/clear_fault first')
+        self.torque_enabled = on
+        return True, ('torque enabled' if on else 'torque disabled: zero torque, brake engaged')
 
     def _take_commands(self, t: float, offset_s) -> None:
         """Every queued command to the controller; stamps on the controller clock (realtime:
@@ -265,6 +272,8 @@ class ControlLoop:
         cnt = self.ctrl.counters
         if cnt.faults != self._faults_logged:      # an event, logged once
             self._log_fault(out)
+        for _t, text in self.ctrl.take_notes():    # aborted / deferred shifts: rare events
+            self.node.get_logger().warn(text)
         if cnt.rejected_commands or cnt.rejected_feedback:
             self._warn_bad_input()
 

@@ -44,6 +44,7 @@ outputs.
 """
 from __future__ import annotations
 
+import collections
 import math
 
 from .allocator import (ENVELOPE_SPEED_MARGIN, HOLD_MAX_ERROR, OutputHold, TorqueAllocator,
@@ -83,6 +84,9 @@ __all__ = [
 # The brake is requested below w_eps minus this many M1 counts per period (the resolution of
 # the velocity estimate): the hysteresis between request and withdrawal (at w_eps).
 REQUEST_MARGIN_COUNTS = 1.0
+# Notes (aborted, deferred shifts) kept for the node between two cycles.
+NOTES_KEPT = 32
+_NO_NOTES: list = []
 
 
 def contact_drop_floor(plant: PlantParams, drv: DriverParams) -> float:
@@ -157,7 +161,10 @@ class ShiftController:
         self.detector = ContactDetector(window_samples(drv.contact_window, drv.control_rate),
                                         drv.contact_velocity_drop, drv.contact_min_speed)
         self.request = ShiftRequest(self.detector)
-        self.machine = PhaseMachine(cnt, self.request, self._set_fault)
+        # what the node should log (aborted and deferred shifts: rare events, with the reason)
+        self.notes: collections.deque = collections.deque(maxlen=NOTES_KEPT)
+        self.machine = PhaseMachine(cnt, self.request, self._set_fault,
+                                    lambda t, text: self.notes.append((t, text)))
         self.hold = OutputHold(self.model)
         self.residual = TorqueResidual(plant, self._set_fault)
         self.monitor = FeedbackMonitor(plant, cnt, self.residual, self._set_fault,
@@ -191,8 +198,11 @@ class ShiftController:
         w_request = drv.w_eps - REQUEST_MARGIN_COUNTS * velocity_quantum(
             p.m1_encoder_ticks, drv.control_rate)
         slip_angle = 2.0 * (1 + 2 * drv.encoder_noise_ticks) * self.monitor.est1.q
+        # HIGH_FORCE top speed (w1 = 0: w_o = w2 / R2 <= M2's no-load speed / R2), plus what
+        # encoder noise alone puts on the w_o estimate (half the contact detector's floor)
+        hf_top = p.m2_no_load_speed / p.r2 + 0.5 * contact_drop_floor(p, drv)
         self.machine.set_params(drv, w_request, slip_angle,
-                                drv.engage_timeout + p.brake_release_delay)
+                                drv.engage_timeout + p.brake_release_delay, hf_top)
         self.allocator.set_params(drv)
         self.residual.set_params(drv)
 
@@ -243,6 +253,15 @@ class ShiftController:
             self.filter.mode = MODE_HIGH_FORCE if (brake_engaged or not drive_enabled) \
                 else MODE_HIGH_SPEED
         return status
+
+    def take_notes(self) -> list:
+        """The (t, text) notes since the last call: aborted and deferred shifts, with their
+        reason (empty almost always: no allocation then)."""
+        if not self.notes:
+            return _NO_NOTES
+        out = list(self.notes)
+        self.notes.clear()
+        return out
 
     def count_rejected_feedback(self) -> None:
         """A feedback sample that could not even be decoded (counted with the others)."""
@@ -333,7 +352,7 @@ class ShiftController:
         target = self.request.target(mode_cmd)
         fired, target = self._detect_contact(t, new_fb, mode_cmd, target)
         machine.advance(t, target, mode_cmd, mon.w1, mon.w1_pred, engaged, new_fb, mon.sensed,
-                        mon.est1.q)
+                        mon.est1.q, self.model.output_velocity(mon.w1, mon.w2))
         a = self.allocator
         a.allocate(machine.phase, mode_cmd, tau_d, f.expected_impulse, mon.w1, mon.w2, mon.q1,
                    mon.q2)

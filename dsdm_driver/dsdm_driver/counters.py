@@ -62,6 +62,7 @@ COUNTERS: tuple[Entry, ...] = (
     _c('sync_timeouts', 'down-shifts not synchronised within sync_timeout', warn=True),
     _c('resyncs', 'brake requests withdrawn because |w1| reached w_eps again'),
     _c('aborted_shifts', 'shifts given up (the target mode changed back, sync timeout)'),
+    _c('deferred_shifts', 'commanded down-shifts deferred: the output faster than HF can hold'),
     _c('contacts_detected', 'contacts the encoder-based detector reported'),
     _c('auto_downshifts', 'down-shifts requested by a detected contact'),
     _f('last_shift_duration', 's', 'last down-shift, request to brake engaged (NaN: none)'),

@@ -4,7 +4,8 @@ the loop's self-measurement (plain dicts, DiagnosticsWindow), their level and th
 
 Level: ERROR in a fault or when the control loop does not run; WARN when a `warn` counter of
 counters.COUNTERS (rejected, superseded commands and feedback, sync timeouts) or the missed
-periods rose in the last window, or when the torque is enabled without a valid command; else OK.
+periods rose in the last window; else OK. An idle driver (torque enabled, no command: tau_d = 0)
+is OK: the message says it is idle.
 """
 from __future__ import annotations
 
@@ -100,9 +101,7 @@ def diagnostic_status(name: str, hardware_id: str, values: dict) -> DiagnosticSt
             if level == DiagnosticStatus.OK:
                 level = DiagnosticStatus.WARN
     if values.get('command_stale') and values.get('enabled'):
-        problems.append('no valid command (tau_d = 0)')
-        if level == DiagnosticStatus.OK:
-            level = DiagnosticStatus.WARN
+        problems.append('idle: no valid command, tau_d = 0')
     st = DiagnosticStatus()
     st.level = level
     st.name = name

@@ -9,6 +9,10 @@ timeout under the "stay_high_speed" policy inhibits the down-shift until the com
 changes value (an automatic shift: until the detector fires again).
 
 Phases (`PhaseMachine`, seed §Control Algorithms; State.PHASE_*):
+* a commanded down-shift is deferred (counted, noted once) while the output turns faster than
+  the HIGH_FORCE top speed (M2's no-load speed / R2): with w1 = 0 the output speed is w2 / R2,
+  which M2 cannot reach, so the synchronisation could only time out; it starts once the output
+  has slowed down. A contact-triggered one is not deferred (the contact stops the output).
 * down-shift: SYNCHRONIZING (w1 -> 0 through the nullspace) until |w1| and its one-period
   prediction are below w_request = w_eps - one M1 count per period; then ENGAGING (brake
   requested, synchronisation continuing); if |w1| reaches w_eps again before the brake holds,
@@ -21,7 +25,8 @@ Phases (`PhaseMachine`, seed §Control Algorithms; State.PHASE_*):
 * in HIGH_FORCE, M1 turning more than count jitter explains since the lock -> fault (the brake
   slips, or, unsensed, never closed: "M2 holds").
 Every change goes through goto() and is checked against TRANSITIONS (illegal ones are counted
-in `illegal_transitions`, which must stay 0; test_fuzz_controller.py).
+in `illegal_transitions`, which must stay 0; test_fuzz_controller.py). Every aborted or deferred
+shift is reported through on_note(t, text), with its reason (the node logs it).
 """
 from __future__ import annotations
 
@@ -105,10 +110,12 @@ class PhaseMachine:
     on_fault(reason, reaction, fault_code), which moves the machine to PHASE_FAULT through
     goto(). on_transition(t, from, to) is an optional hook (tests)."""
 
-    def __init__(self, counters, request: ShiftRequest, on_fault):
+    def __init__(self, counters, request: ShiftRequest, on_fault, on_note=None):
         self.counters = counters
         self.request = request
         self._on_fault = on_fault
+        self._on_note = on_note or (lambda t, text: None)
+        self.deferring = False          # a commanded down-shift waits for the output to slow
         self.phase = PHASE_DISABLED
         self.on_transition = None
         self.t_now = math.nan
@@ -118,11 +125,13 @@ class PhaseMachine:
         self.q1_lock = 0.0              # M1 angle when HIGH_FORCE was entered [rad]
         self.q1 = 0.0                   # M1 angle of the sample in use [rad]
 
-    def set_params(self, drv, w_request: float, slip_angle: float, release_timeout: float):
+    def set_params(self, drv, w_request: float, slip_angle: float, release_timeout: float,
+                   hf_top_speed: float = math.inf):
         self.drv = drv
         self.w_request = w_request
         self.slip_angle = slip_angle
         self.release_timeout = release_timeout
+        self.hf_top_speed = hf_top_speed    # [rad/s] output speed HIGH_FORCE can hold
 
     def goto(self, phase: int, t: float = math.nan) -> None:
         """Every phase change: checked against TRANSITIONS (illegal ones are counted)."""
@@ -145,15 +154,16 @@ class PhaseMachine:
         self.goto(PHASE_HIGH_FORCE if engaged else PHASE_HIGH_SPEED, t)
 
     def advance(self, t: float, target: int, mode_cmd: int, w1: float, w1_pred: float,
-                engaged: bool, new_fb: bool, sensed: bool, q_count: float) -> None:
+                engaged: bool, new_fb: bool, sensed: bool, q_count: float,
+                w_o: float = 0.0) -> None:
         """The transitions of one cycle (a few passes, so that e.g. HS -> SYNC -> ENGAGING can
-        happen at once). q_count: one M1 count [rad] (for the slip message)."""
+        happen at once). q_count: one M1 count [rad] (for the slip message); w_o: the output
+        velocity [rad/s]."""
         self._target = target
         for _ in range(3):
             ph = self.phase
             if ph == PHASE_HIGH_SPEED:
-                if self._target == MODE_HIGH_FORCE:
-                    self._enter_sync(t)
+                self._high_speed(t, w_o)
             elif ph == PHASE_SYNCHRONIZING:
                 self._synchronizing(t, mode_cmd, w1, w1_pred)
             elif ph == PHASE_ENGAGING:
@@ -164,6 +174,22 @@ class PhaseMachine:
                 self._releasing(t, engaged)
             if self.phase == ph:
                 break
+
+    def _high_speed(self, t: float, w_o: float) -> None:
+        if self._target != MODE_HIGH_FORCE:
+            self.deferring = False
+            return
+        if not self.request.auto_latched and abs(w_o) > self.hf_top_speed:
+            if not self.deferring:
+                self.deferring = True
+                self.counters.deferred_shifts += 1
+                self._on_note(t, f'down-shift deferred: the output turns at {w_o:+.2f} rad/s, '
+                                 f'faster than HIGH_FORCE can hold ({self.hf_top_speed:.3f} '
+                                 'rad/s = M2 no-load speed / R2); it starts once the output '
+                                 'has slowed down')
+            return
+        self.deferring = False
+        self._enter_sync(t)
 
     def _enter_sync(self, t: float) -> None:
         self.t_shift_request = t
@@ -176,6 +202,8 @@ class PhaseMachine:
             cnt.aborted_shifts += 1
             self.request.contact_active = False
             self.request.detector.reset()
+            self._on_note(t, f'down-shift aborted after {1e3 * (t - self.t_shift_request):.0f} '
+                             'ms of synchronisation: HIGH_SPEED commanded again')
         elif abs(w1) < w_req and abs(w1_pred) < w_req:
             self.goto(PHASE_ENGAGING, t)
             self.t_brake_request = t
@@ -193,6 +221,9 @@ class PhaseMachine:
                 self.request.inhibit(mode_cmd)
                 self._target = MODE_HIGH_SPEED
                 self.request.detector.reset()
+                self._on_note(t, f'down-shift aborted: |w1| = {abs(w1):.1f} rad/s still >= '
+                                 f'{w_req:.3g} rad/s after sync_timeout {drv.sync_timeout:g} s; '
+                                 'staying in HIGH_SPEED until the commanded mode changes')
 
     def _engaging(self, t, w1, engaged) -> None:
         cnt, drv = self.counters, self.drv
@@ -201,6 +232,8 @@ class PhaseMachine:
             self.t_release_request = t
             cnt.aborted_shifts += 1
             self.request.contact_active = False
+            self._on_note(t, 'down-shift aborted while the brake was engaging: HIGH_SPEED '
+                             'commanded again; releasing')
         elif abs(w1) >= drv.w_eps and not engaged:
             # never keep the brake requested while M1 turns: withdraw, re-synchronise
             self.goto(PHASE_SYNCHRONIZING, t)
