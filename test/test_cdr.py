@@ -68,7 +68,7 @@ def test_codec_refuses_what_it_cannot_read_or_lay_out():
     good = codec.pack(0, codec.ordered(sequence=1, m1_position=0.0, m1_velocity=0.0,
                                        m2_position=0.0, m2_velocity=0.0, brake_engaged=True,
                                        brake_sensed=True, drive_enabled=True,
-                                       m1_current=0.0, m2_current=0.0))
+                                       effort_sequence=-1, m1_current=0.0, m2_current=0.0))
     assert codec.unpack(good[:-1]) is None                          # cut short
     from sensor_msgs.msg import JointState
     with pytest.raises(TypeError, match='JointState.name'):

@@ -73,6 +73,10 @@ def test_encoder_glitch_held_and_dropout_faults_then_clear(pair_factory, tmp_pat
     pair.start(constant(0.002, HS, T0, end))
     pr = pair.probe
     f = _wait_phase(pr, PHASE_FAULT, after=T0)
+    # ~/enable true while faulted: refused, with the fault (it changes nothing)
+    from std_srvs.srv import SetBool
+    r = pr.call(SetBool, f'{pair.ns}/dsdm_driver/enable', SetBool.Request(data=True))
+    assert not r.success and 'FEEDBACK_LOST' in r.message and 'clear_fault' in r.message, r
     r = _clear(pair)
     assert r.success, r.message
     pair.wait_sim_done()

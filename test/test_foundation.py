@@ -46,7 +46,7 @@ def _filled(t, seed):
             m.header.frame_id = f'frame{v}'
         elif typ == 'double':
             setattr(m, name, v + 0.25)
-        elif typ in ('uint8', 'uint32', 'uint64'):
+        elif typ in ('uint8', 'uint32', 'uint64', 'int64'):
             setattr(m, name, v % 250)
         elif typ == 'boolean':
             setattr(m, name, bool((v + seed) % 2))

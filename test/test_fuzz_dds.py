@@ -49,8 +49,11 @@ def test_driver_survives_garbage_and_keeps_its_efforts_within_limits(procs, name
         return None if got is None else got[1]
 
     def pack_feedback(sec, nsec, seq, p1, w1, p2, w2, brake, sensed, drive):
-        return FEEDBACK.pack(sec * 1_000_000_000 + nsec, (seq, p1, w1, p2, w2, brake, sensed,
-                                                          drive, math.nan, math.nan))
+        # a drive that has applied the driver's efforts (effort_sequence >= 0)
+        return FEEDBACK.pack(sec * 1_000_000_000 + nsec, FEEDBACK.ordered(
+            sequence=seq, m1_position=p1, m1_velocity=w1, m2_position=p2, m2_velocity=w2,
+            brake_engaged=brake, brake_sensed=sensed, drive_enabled=drive, effort_sequence=0,
+            m1_current=math.nan, m2_current=math.nan))
     _, dp, _ = load_defaults()
     rng = random.Random(7)
     driver = procs.start([executable('dsdm_driver', 'node'), '--ros-args', '-r',

@@ -359,3 +359,27 @@ def test_unknown_scenario_name_lists_the_known_ones():
     with pytest.raises(ScenarioError) as e:
         load_scenario('no_such_scenario')
     assert 'sim.scenario' in str(e.value) and 'fixed_ground' in str(e.value)
+
+
+# ---- the drive's effort watchdog (sim_core) ------------------------------------------------------
+def test_the_effort_watchdog_is_armed_by_an_enabling_effort_and_reports_what_it_applied():
+    from dsdm_sim_node.sim_core import SimCore
+    core = SimCore(PP, SP)
+    n = int(round(3 * SP.effort_timeout * SP.rate))
+    for _ in range(n):                      # no driver yet: nothing to trip
+        core.step(None)
+    assert core.watchdog_trips == 0 and core.drive_enabled and core.effort_sequence == -1
+    core.step((core.seq, 0.0, 0.0, True, False))     # a fail-safe effort: not armed either
+    for _ in range(n):
+        core.step(None)
+    assert core.watchdog_trips == 0 and core.effort_sequence == n
+    core.step((core.seq, 0.001, 0.0, False, True))   # torque on: armed
+    k = 0
+    while not core.watchdog_tripped:
+        core.step(None)
+        k += 1
+    assert k == int(round(SP.effort_timeout * SP.rate)) and core.watchdog_trips == 1
+    assert not core.drive_enabled and not core.watchdog_armed
+    core.step((core.seq, 0.001, 0.0, False, True))   # the stream is back: re-armed
+    assert core.drive_enabled and core.watchdog_armed and core.effort_sequence == core.seq - 1
+

@@ -178,13 +178,16 @@ def test_nan_efforts_are_zero_torque_and_counted(procs, ros_node, namespace):
 
 
 @pytest.mark.integration
-def test_realtime_pacing_runs_and_trips_the_watchdog_without_a_driver(procs, namespace):
+def test_realtime_pacing_runs_without_a_driver_and_its_watchdog_waits_to_be_armed(procs,
+                                                                                  namespace):
+    """Like a real drive: the effort watchdog is armed by the first effort that enables the
+    torque, not at power-up (before the driver's are heard, nothing is on to switch off)."""
     p = procs.start(_sim_args(namespace, '--max-steps', '300',
                               params=['sim.pacing:=realtime']), name='sim_rt')
     rc = p.wait(60)
     log = procs.log(p)
     assert rc == 0, log
-    assert 'steps=300' in log and log.count('effort watchdog') == 1
+    assert 'steps=300' in log and 'effort watchdog' not in log and 'watchdog trips 0' in log
     rate = float(log.split('[sim] steps=300 wall=')[1].split()[0])
     assert 0.25 < rate < 1.0          # ~0.3 s of wall time for 300 periods at 1 kHz
 

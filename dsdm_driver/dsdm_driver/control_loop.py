@@ -57,6 +57,8 @@ class ControlLoop:
         self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub,
                                   drv.pacing == 'realtime', self._on_slow_publish)
         self._cmds = []
+        self.samples = 0                   # feedback samples decoded
+        self.drive_answers = False         # the newest sample says the drive applies our efforts
         self._first_feedback = True        # the restart rule is checked once
         self._warn_t = -math.inf
         self._warned = (0, 0)
@@ -142,8 +144,7 @@ class ControlLoop:
                 if fb is None:
                     ctrl.count_rejected_feedback()
                 else:
-                    self._check_restart(fb)
-                    cv.feedback_to_controller(ctrl, t, fb)
+                    self._feedback(ctrl, t, fb)
                     fb_stamp_ns = fb[0]
             out = ctrl.step(t, self._enabled())
             period = loop.last_period if loop.last_period == loop.last_period else 0.0
@@ -173,12 +174,11 @@ class ControlLoop:
             if fb is None:
                 ctrl.count_rejected_feedback()
                 continue
-            self._check_restart(fb)
             stamp_ns = fb[0]
             t = stamp_ns * 1e-9
             self._service_requests(t)
             self._take_commands(t, None)
-            status = cv.feedback_to_controller(ctrl, t, fb)
+            status = self._feedback(ctrl, t, fb)
             if status == FEEDBACK_DUPLICATE:
                 # the sim re-published a sample already answered (lockstep start-up, before it
                 # heard us): answer it again with the same effort
@@ -221,8 +221,16 @@ class ControlLoop:
 
     # ---- per cycle ----------------------------------------------------------------------------
     def _enabled(self) -> bool:
-        """Torque on this cycle: lifecycle active and ~/enable true."""
-        return self.active() and self.torque_enabled
+        """Torque on this cycle: lifecycle active, ~/enable true, and the drive applies our
+        efforts (its feedback says which one it applied last): until then, fail-safe efforts."""
+        return self.active() and self.torque_enabled and self.drive_answers
+
+    def _feedback(self, ctrl, t: float, fb) -> int:
+        """A decoded sample to the controller (and the start-up checks)."""
+        self.samples += 1
+        self.drive_answers = cv.feedback_effort_sequence(fb) >= 0
+        self._check_restart(fb)
+        return cv.feedback_to_controller(ctrl, t, fb)
 
     def _service_requests(self, t: float, feedback_fresh: bool = True) -> None:
         """Apply, in this thread, what services and parameter changes asked for."""

@@ -18,7 +18,8 @@ from .counters import Counters
 __all__ = ['EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource', 'stamp_to_ns',
            'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback', 'feedback_to_controller',
            'command_to_controller', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
-           'fill_joint_state', 'feedback_sequence', 'feedback_drive']
+           'fill_joint_state', 'feedback_sequence', 'feedback_drive',
+           'feedback_effort_sequence']
 
 class LoopFigures:
     """The control loop's self-measurement of the cycle, as State carries it."""
@@ -59,9 +60,9 @@ _STATE_VALUES = attrgetter(*_paths(STATE, {'out': ControllerOutput.__slots__,
                                            'loop': LoopFigures.__slots__}))
 # the index of each feedback value the controller takes, by name
 _FB = {name: i for i, name in enumerate(FEEDBACK.fields)}
-_FB_SEQ, _FB_Q1, _FB_W1, _FB_Q2, _FB_W2, _FB_BRAKE, _FB_SENSED, _FB_DRIVE = (
+_FB_SEQ, _FB_Q1, _FB_W1, _FB_Q2, _FB_W2, _FB_BRAKE, _FB_SENSED, _FB_DRIVE, _FB_EFFORT = (
     _FB[n] for n in ('sequence', 'm1_position', 'm1_velocity', 'm2_position', 'm2_velocity',
-                     'brake_engaged', 'brake_sensed', 'drive_enabled'))
+                     'brake_engaged', 'brake_sensed', 'drive_enabled', 'effort_sequence'))
 
 
 def stamp_to_ns(stamp) -> int:
@@ -89,6 +90,11 @@ def unpack_feedback(data: bytes):
 
 def feedback_sequence(fb) -> int:
     return fb[1][_FB_SEQ]
+
+
+def feedback_effort_sequence(fb) -> int:
+    """The sequence of the last effort the drive applied (-1: none yet)."""
+    return fb[1][_FB_EFFORT]
 
 
 def feedback_drive(fb):

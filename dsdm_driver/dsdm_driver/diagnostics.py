@@ -95,6 +95,10 @@ def diagnostic_status(name: str, hardware_id: str, values: dict) -> DiagnosticSt
     elif not values.get('loop_running', False):
         level = DiagnosticStatus.ERROR
         problems.append('control loop not running')
+    if values.get('effort_publishers', 0) > 1:
+        level = DiagnosticStatus.ERROR
+        problems.append(f"{values['effort_publishers'] - 1} other publisher(s) on "
+                        'dsdm/hw/effort: another driver commands this drive')
     for key, value in values.items():
         if key.startswith('new_') and value:
             problems.append(f'{value} {_WARN_TEXT.get(key, key[4:])} in the last window')

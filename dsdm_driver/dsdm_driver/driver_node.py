@@ -38,6 +38,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
@@ -52,7 +53,8 @@ from .diagnostics import DiagnosticsWindow, diagnostic_status
 from .handoff import Handoff
 from .qos import COMMAND_QOS, HW_QOS, STATE_QOS, writer_qos
 from .ros_io import PolledCallbackGroup, flush_publishers
-from .ros_params import RuntimeValidator, declare_section_parameters
+from .ros_params import (RuntimeValidator, declare_section_parameters, ros_args_error,
+                         undeclared_overrides)
 
 SECTIONS = ('plant', 'driver')
 NODE_NAME = 'dsdm_driver'
@@ -79,6 +81,9 @@ class DriverNode(LifecycleNode):
         self._guard = None
         self._timer = None
         self._diag = DiagnosticsWindow(time.monotonic())
+        self._rivals = 0                   # other effort publishers seen on our drive
+        self._waiting_since = None         # [s monotonic] waiting for the drive since
+        self._next_wait_log = 0.0
         self.sent_effort = 0               # messages published (printed at exit: what a
         self.sent_state = 0                # recorder must have received)
         self.configure_error = ''
@@ -91,6 +96,10 @@ class DriverNode(LifecycleNode):
                                                  COMMAND_QOS, callback_group=self._polled)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/clear_fault', self._on_clear_fault)
+        # ~/change_state: a transition not possible from the current state is refused with a
+        # message (rclpy 7.1.6 raises RCLError out of the service callback, which ends spin)
+        self._lifecycle_change_state = self._service_change_state.callback
+        self._service_change_state.callback = self._on_change_state
 
     # ---- parameters ---------------------------------------------------------------------------
     def autostart_requested(self) -> bool:
@@ -120,7 +129,12 @@ class DriverNode(LifecycleNode):
                 current = {s.name: self.get_parameter(s.name).value
                            for s in prm.SCHEMA.section_specs(SECTIONS)}
                 return prm.SCHEMA.validate_set(current, SECTIONS), None
-            return declare_section_parameters(self, prm.SCHEMA, SECTIONS, file_values), None
+            values = declare_section_parameters(self, prm.SCHEMA, SECTIONS, file_values)
+            unknown = undeclared_overrides(self, SECTIONS)
+            if unknown:
+                return None, (f"unknown parameter(s) {', '.join(unknown)} (from --params-file "
+                              'or -p): not parameters of dsdm_driver (see --help)')
+            return values, None
         except (prm.ParameterError, InvalidParameterTypeException,
                 InvalidParameterValueException, ParameterException) as e:
             return None, f'{path} with the command-line overrides: {e}'
@@ -220,6 +234,21 @@ class DriverNode(LifecycleNode):
         self._hw = []
         self._ctrl = None
 
+    def _on_change_state(self, req, resp):
+        tid, label = req.transition.id, req.transition.label
+        possible = {t[0]: t[1] for t in self._state_machine.available_transitions}
+        if label:
+            tid = next((i for i, name in possible.items() if name == label), None)
+        if tid not in possible:
+            state = self._state_machine.current_state[1]
+            self.get_logger().warn(
+                f"~/change_state refused: transition {label or req.transition.id!r} is not "
+                f"possible in state '{state}' (possible: {', '.join(possible.values())})")
+            resp.success = False
+            return resp
+        req.transition.id, req.transition.label = tid, ''
+        return self._lifecycle_change_state(req, resp)
+
     # ---- services (executor thread; the loop answers) -----------------------------------------
     def _on_enable(self, req, resp):
         if self._loop is None or not self._loop.running:
@@ -257,7 +286,57 @@ class DriverNode(LifecycleNode):
                 extra.update({'output_tx_replaced_efforts': tx.replaced,
                               'output_tx_dropped': tx.dropped,
                               'output_tx_max_publish': tx.max_publish_s})
+        extra['effort_publishers'] = self._check_rivals()
+        extra['drive_connected'] = self._check_drive()
         return self._diag.values(time.monotonic(), loop, ctrl, head, extra)
+
+    def _check_drive(self) -> bool:
+        """Whether feedback flows and the drive applies our efforts; while it does not, say
+        what is missing (after 1 s, then every 5 s), and when it comes."""
+        loop = self._loop
+        if loop is None or not self._hw:
+            return False
+        now = time.monotonic()
+        if loop.samples and loop.drive_answers:
+            if self._waiting_since is not None:
+                self.get_logger().info(
+                    f'drive connected after {now - self._waiting_since:.1f} s: its feedback '
+                    'flows and it applies the efforts')
+                self._waiting_since = None
+            return True
+        if self._waiting_since is None:
+            self._waiting_since, self._next_wait_log = now, now + 1.0
+        if now >= self._next_wait_log:
+            self._next_wait_log = now + 5.0
+            effort, feedback = self._hw[0].topic_name, self._hw[1].topic_name
+            if not loop.samples:
+                n = self.count_publishers(feedback)
+                what = (f'nobody publishes {feedback}: is the drive bridge (or dsdm_sim_node) '
+                        'running in this namespace?' if n == 0 else
+                        f'{n} publisher(s) on {feedback}, but no sample has arrived (QoS: '
+                        'reliable, keep-last 10)')
+            else:
+                what = (f'its feedback flows, but it has not applied an effort yet '
+                        f'(effort_sequence -1; {self.count_subscribers(effort)} subscriber(s) '
+                        f'on {effort})')
+            self.get_logger().warn(f'waiting for the drive for {now - self._waiting_since:.0f} '
+                                   f's: {what}; the torque stays off')
+        return False
+
+    def _check_rivals(self) -> int:
+        """Publishers on our dsdm/hw/effort (1 = us): another driver (or a replay) commanding
+        the same drive is reported once when it appears, and in /diagnostics (ERROR)."""
+        if not self._hw:
+            return 0
+        n = self.count_publishers(self._hw[0].topic_name)
+        if n > 1 and self._rivals <= 1:
+            self.get_logger().error(
+                f'{n - 1} other publisher(s) on {self._hw[0].topic_name}: another driver (or '
+                'a replay) commands this drive; the drive obeys whichever effort comes last')
+        elif n <= 1 < self._rivals:
+            self.get_logger().info(f'{self._hw[0].topic_name}: the other publisher is gone')
+        self._rivals = n
+        return n
 
     def _publish_diagnostics(self) -> None:
         if self._ctrl is None:
@@ -306,7 +385,12 @@ def _interrupt(signum, frame):
 
 def main(argv=None):
     argv = list(sys.argv if argv is None else argv)
-    _parser().parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        user_args = rclpy.utilities.remove_ros_args(argv)[1:]
+    except _rclpy.RCLInvalidROSArgsError as e:
+        print(f'dsdm_driver: error: {ros_args_error(argv, e)}', file=sys.stderr)
+        return 2
+    _parser().parse_args(user_args)
     # SIGINT / SIGTERM end the spin in this thread while the context is still up, so that the
     # fail-safe effort (zero torque, brake engaged) is published before the node goes away
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

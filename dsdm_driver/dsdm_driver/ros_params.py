@@ -5,9 +5,17 @@
 of the parameter file as defaults, so `--ros-args -p plant.r1:=...` and `--params-file` both work
 and `ros2 param describe` shows units. `RuntimeValidator` checks changes with the same rules
 (`params.validate_value` + the cross-key checks) and refuses bad ones with the reason.
+Floating-point parameters take integers too (as the YAML files do: `10` for 10.0), so their
+descriptors allow dynamic typing; the validator checks and converts the value.
+`undeclared_overrides` makes `--params-file` / `-p` as strict as `params_file`: a key of the
+node's own sections that it does not declare (a typo) is named and refused; keys of the other
+nodes' sections are left to them. `ros_args_error` turns rcl's failure to read a
+`--params-file` into one line.
 """
 from __future__ import annotations
 
+import os
+import re
 from typing import Any, Iterable, Mapping
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -21,7 +29,8 @@ _TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_IN
 
 def descriptor(spec) -> ParameterDescriptor:
     d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
-                            description=spec.describe(), read_only=not spec.runtime)
+                            description=spec.describe(), read_only=not spec.runtime,
+                            dynamic_typing=spec.kind is float)
     # ROS ranges are closed; open lower bounds are enforced by the validator instead.
     if spec.kind is float and spec.low is not None and spec.high is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
@@ -79,3 +88,37 @@ class RuntimeValidator:
         if self.on_change is not None:
             self.on_change(proposed)
         return SetParametersResult(successful=True)
+
+
+# Parameters every node has, or that ROS itself reads (never "undeclared")
+_ROS_KEYS = ('use_sim_time', 'params_file', 'start_type_description_service')
+
+
+def undeclared_overrides(node, sections: Iterable[str]) -> list[str]:
+    """The names given to this node (--params-file sections matching it, -p) that it does not
+    declare: keys of its own `sections` and keys outside any section. Call after declaring."""
+    sections = tuple(sections)
+    out = []
+    for name in node._parameter_overrides:
+        if name in _ROS_KEYS or name.startswith('qos_overrides.') or node.has_parameter(name):
+            continue
+        section = name.split('.', 1)[0] if '.' in name else None
+        if section is None or section in sections:
+            out.append(name)
+    return sorted(out)
+
+
+def ros_args_error(argv, error: Exception) -> str:
+    """One line for an RCLInvalidROSArgsError of rclpy.init / remove_ros_args."""
+    args = list(argv)
+    for i, a in enumerate(args[:-1]):
+        if a == '--params-file':
+            path = args[i + 1]
+            if not os.path.isfile(path):
+                return f'--params-file {path}: parameter file not found'
+            text = str(error)
+            m = re.search(r"Error: (.*?)(, at /|$)", text)
+            return (f'--params-file {path}: not a valid ROS 2 parameter file'
+                    + (f' ({m.group(1)})' if m else ''))
+    return f'invalid ROS arguments: {error}'
+

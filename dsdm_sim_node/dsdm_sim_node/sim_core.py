@@ -5,10 +5,13 @@
     CDR bytes (dsdm_driver/cdr.py, the one codec), taken once per sample;
   - `step(effort)`: apply an effort (feedback_sequence, m1_torque, m2_torque, brake_requested,
     torque_enabled: the fields of ActuatorEffort, EFFORT_FIELDS) or None
-    (no answer this period) and integrate one period. Like a real drive it has an effort watchdog:
-    no effort for `effort_timeout` [s of sim time] -> zero torque, brake engaged (power-off), drive
-    disabled, until the next effort; non-finite torques are applied as zero and counted
-    (`bad_efforts`); the plant saturates torques to the motor envelope and counts it.
+    (no answer this period) and integrate one period. Like a real drive it has an effort watchdog,
+    armed by the first effort that enables the torque (not at power-up: a driver may take a while
+    to be heard) and disarmed by one that disables it: while armed, no effort for
+    `effort_timeout` [s of sim time] -> zero torque, brake engaged (power-off), drive disabled,
+    until the next effort. Non-finite torques are applied as zero and counted (`bad_efforts`);
+    the plant saturates torques to the motor envelope and counts it. The feedback reports the
+    sequence of the last effort applied (`effort_sequence`, -1 before the first one).
 Injected faults (faults.py; sim.fault_* and the scenario's faults: list) are applied here: the
 brake and torque faults through the plant, the encoder faults through the sensors, and the
 sample-stream faults as `silent` (this sample is not published: nobody answers it, call
@@ -31,7 +34,8 @@ _NAN = math.nan
 # The values this module packs and unpacks, in the messages' field order (checked at import
 # against the generated types: a changed .msg must be changed here too).
 FEEDBACK_FIELDS = ('sequence', 'm1_position', 'm1_velocity', 'm2_position', 'm2_velocity',
-                   'brake_engaged', 'brake_sensed', 'drive_enabled', 'm1_current', 'm2_current')
+                   'brake_engaged', 'brake_sensed', 'drive_enabled', 'effort_sequence',
+                   'm1_current', 'm2_current')
 EFFORT_FIELDS = ('feedback_sequence', 'm1_torque', 'm2_torque', 'brake_requested',
                  'torque_enabled')
 TRUTH_FIELDS = (
@@ -64,6 +68,8 @@ class SimCore:
         self._effort = (0.0, 0.0, self.plant.brake_request, True)
         self._effort_t = 0.0
         self.efforts = 0
+        self.effort_sequence = -1      # feedback_sequence of the last effort applied
+        self.watchdog_armed = False    # by an effort that enables the torque
         self.watchdog_tripped = False
         self.watchdog_trips = 0
         self.bad_efforts = 0
@@ -164,6 +170,8 @@ class SimCore:
         self.sensors.offset_ticks, self.sensors.freeze = offset, freeze
         self._effort = (0.0, 0.0, True, False)
         self._effort_t = self.plant.t
+        self.effort_sequence = -1
+        self.watchdog_armed = False
         self.watchdog_tripped = False
         self.fault_events.append((self.plant.t, 'restart done: sequence from 0, drive disabled'))
         self.log('warn', f'drive restarted at t={self.plant.t:.3f} s: sequence from 0, drive '
@@ -173,7 +181,7 @@ class SimCore:
         a1, v1, a2, v2, brake = self.sample()
         return FEEDBACK.pack(self._stamp_ns(), (self.seq, a1, v1, a2, v2, brake,
                                                 self.sensors.brake_sensed, self.drive_enabled,
-                                                _NAN, _NAN))
+                                                self.effort_sequence, _NAN, _NAN))
 
     def clock(self) -> bytes:
         return CLOCK.pack(self._stamp_ns(), ())
@@ -197,7 +205,7 @@ class SimCore:
         if self.rebooting:
             effort = None                  # the drive is down: nothing reaches it
         if effort is not None:
-            _, t1, t2, brake, enable = effort
+            seq, t1, t2, brake, enable = effort
             if not (_isfinite(t1) and _isfinite(t2)):
                 self.bad_efforts += 1
                 t1 = t1 if _isfinite(t1) else 0.0
@@ -205,11 +213,15 @@ class SimCore:
             self._effort = (t1, t2, bool(brake), bool(enable))
             self._effort_t = t
             self.efforts += 1
+            self.effort_sequence = seq
+            self.watchdog_armed = bool(enable)
             if self.watchdog_tripped:
                 self.watchdog_tripped = False
                 self.log('info', f'effort stream back at t={t:.3f} s: drive enabled again')
-        elif not self.watchdog_tripped and t - self._effort_t >= self.effort_timeout - 1e-12:
+        elif self.watchdog_armed and not self.watchdog_tripped and \
+                t - self._effort_t >= self.effort_timeout - 1e-12:
             self.watchdog_tripped = True
+            self.watchdog_armed = False
             self.watchdog_trips += 1
             self.log('warn', f'effort watchdog: no effort for {self.effort_timeout * 1e3:.1f} ms '
                              f'at t={t:.3f} s: zero torque, brake engaged')

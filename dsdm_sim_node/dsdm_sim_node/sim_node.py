@@ -38,6 +38,7 @@ from dsdm_driver import ros_params
 from dsdm_driver.qos import CLOCK_QOS, HW_QOS, TRUTH_QOS, writer_qos
 from dsdm_driver.ros_io import PolledCallbackGroup, Waiter, flush_publishers, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
@@ -108,6 +109,10 @@ class SimNode(Node):
             pf = self.declare_parameter('params_file', P.default_parameter_file()).value
             defaults = SP.SCHEMA.load_file(pf, SECTIONS)
             values = ros_params.declare_section_parameters(self, SP.SCHEMA, SECTIONS, defaults)
+            unknown = ros_params.undeclared_overrides(self, SECTIONS)
+            if unknown:
+                raise _Fail(f"unknown parameter(s) {', '.join(unknown)} (from --params-file "
+                            'or -p): not parameters of dsdm_sim_node (see --help)')
             self.values = values
             self.pp = P.plant_params(values)
             self.sp = SP.sim_params(values)
@@ -140,15 +145,31 @@ class SimNode(Node):
             callback_group=PolledCallbackGroup(), raw=True)
         self.guard = self.create_guard_condition(lambda: None)
         self.waiter = Waiter(self.context, [self.sub_effort], self.guard)
+        self._effort_publishers = 0
+        self.create_timer(1.0, self._check_effort_publishers)
         self.stop = threading.Event()
         self.sent_feedback = self.sent_truth = self.sent_clock = 0
         self.error = None
         self.done = threading.Event()
         self.wall = 0.0
+        self.steps = 0                     # periods integrated
+        self.overruns = 0
+        self._t0 = None                    # perf_counter at the first answered sample
+        self._loop = None
         self.get_logger().info(
             f'{self.sp.pacing} at {self.sp.rate:g} Hz x {self.sp.substeps} sub-steps, '
             f'scenario {self.scenario.name}: {self.core.plant.env.describe()}'
             + (f', {self.max_steps} steps' if self.max_steps else ''))
+
+    def _check_effort_publishers(self) -> None:
+        """Like a drive that sees two masters: more than one publisher on dsdm/hw/effort (two
+        drivers in one namespace, or a replay) is reported once, when it appears."""
+        n = self.sub_effort.get_publisher_count()
+        if n > 1 and self._effort_publishers <= 1:
+            self.get_logger().error(
+                f'{n} publishers on {self.sub_effort.topic_name}: more than one driver '
+                'commands this drive; it applies whichever effort answers the sample')
+        self._effort_publishers = n
 
     def _log(self, level, text):
         # one call site per severity: rclpy refuses a call site whose severity changes
@@ -247,6 +268,10 @@ class SimNode(Node):
                 self.error = e
                 traceback.print_exc()
         finally:
+            # the summary holds however the loop ended (a Ctrl-C included)
+            if self._t0 is not None:
+                self.wall = time.perf_counter() - self._t0
+            self.overruns = self._loop.overruns if self._loop is not None else 0
             self.done.set()
 
     def _publish_sample(self):
@@ -276,11 +301,10 @@ class SimNode(Node):
             self.stop.wait(0.005)
         self.waiting_for_driver = False
         answered = False
-        t0 = time.perf_counter()
-        steps = 0
+        self._t0 = time.perf_counter()
         self._publish_sample()
         while not self.stop.is_set():
-            if self.max_steps and steps >= self.max_steps:
+            if self.max_steps and self.steps >= self.max_steps:
                 break
             seq = core.seq
             if core.silent:
@@ -294,42 +318,37 @@ class SimNode(Node):
                         self.sent_feedback += 1
                     continue
                 answered = True
-                t0 = time.perf_counter()
+                self._t0 = time.perf_counter()
             else:
                 e = self._wait_effort(seq, self.lockstep_timeout)
             if self.stop.is_set():
                 break
             core.step(e)
-            steps += 1
+            self.steps += 1
             self._publish_sample()
-        self.wall = time.perf_counter() - t0
-        self.steps = steps
 
     def _realtime(self):
         from dsdm_driver.pacing import DeadlineLoop
         core = self.core
         core.stamp_offset_ns = self.get_clock().now().nanoseconds
         loop = DeadlineLoop(self.sp.rate)
-        t0 = time.perf_counter()
-        steps = 0
+        self._t0 = time.perf_counter()
         self._publish_sample()
         loop.start()
+        self._loop = loop
         while not self.stop.is_set():
-            if self.max_steps and steps >= self.max_steps:
+            if self.max_steps and self.steps >= self.max_steps:
                 break
             skipped = loop.wait()
             if self.max_steps:
-                skipped = min(skipped, self.max_steps - steps - 1)
+                skipped = min(skipped, self.max_steps - self.steps - 1)
             e = self._take_efforts(None)
             core.step(e)
             for _ in range(skipped):       # periods the loop missed still pass in sim time;
                 core.sample()              # the drive samples its encoders every period
                 core.step(None)
-            steps += 1 + skipped
+            self.steps += 1 + skipped
             self._publish_sample()
-        self.wall = time.perf_counter() - t0
-        self.steps = steps
-        self.overruns = loop.overruns
 
 
 
@@ -339,6 +358,9 @@ def main(argv=None):
         opts, rest = _parse(argv)
     except SystemExit as e:      # argparse error: it printed the reason
         return 2 if e.code else 0
+    except _rclpy.RCLInvalidROSArgsError as e:
+        print(f'dsdm_sim_node: error: {ros_params.ros_args_error(argv, e)}', file=sys.stderr)
+        return 2
     if opts.help:
         print(USAGE, end='')
         return 0
@@ -373,7 +395,7 @@ def main(argv=None):
             pass
         node.request_stop()
         th.join(5.0)
-        steps = getattr(node, 'steps', 0)
+        steps = node.steps
         wall = node.wall
         rate = steps / wall if wall > 0 else 0.0
         c = node.core

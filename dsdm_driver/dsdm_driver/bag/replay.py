@@ -15,6 +15,10 @@ At the end a summary line gives the count, the wall time and the timing error pe
 --follow-clock replaces wall-clock timing for lockstep simulations: each message goes out once
 the /clock published by the sim reaches its header.stamp minus LEAD (the way the commander
 publishes ahead), so a recorded dsdm/command stream hits the same control steps again.
+Live hardware is protected: a bag's .../dsdm/hw/effort, .../dsdm/hw/feedback and .../dsdm/state
+are not replayed into a namespace where something else already publishes one of them (a live
+drive, a driver): they are left out with a warning, before playing (after a discovery wait) and
+as soon as such a publisher appears while playing. --allow-live publishes them anyway.
 """
 from __future__ import annotations
 
@@ -29,6 +33,9 @@ from . import schema as sc
 
 PROG = 'replay'
 DEFAULT_DEPTH = 100
+PROTECTED = ('dsdm/hw/effort', 'dsdm/hw/feedback', 'dsdm/state')   # the live system's topics
+LIVE_DISCOVERY_S = 1.5      # discovery wait before deciding whether a namespace is live
+LIVE_CHECK_S = 0.5          # how often that is checked again while playing
 ERROR_WINDOW = 100_000      # timing-error percentiles over the latest messages
 
 
@@ -53,6 +60,9 @@ def parse_args(argv):
                    help='offer the QoS the original publishers offered (from the bag)')
     p.add_argument('--delay', type=float, default=0.0, metavar='S',
                    help='wait S seconds after creating the publishers before playing')
+    p.add_argument('--allow-live', action='store_true',
+                   help='also replay .../dsdm/hw/* and .../dsdm/state into a namespace where a '
+                   'live drive or driver publishes them (by default they are left out there)')
     p.add_argument('--wait-for-subscribers', nargs='?', type=float, const=10.0, default=None,
                    metavar='S', help='before playing, wait up to S s (default 10) until every '
                    'publisher has a subscriber')
@@ -167,6 +177,9 @@ def _make_node_class():
             self.bag_clock_sub = None
             self.clock_waiter = None
             self.polled_group = PolledCallbackGroup()
+            self.blocked: set[str] = set()     # bag topics not replayed: live hardware there
+            self._next_live_check = 0.0
+            self._topics = []
 
         def publisher_for(self, topic: str, type_name: str):
             pub = self.publishers_by_topic.get(topic)
@@ -212,11 +225,54 @@ def _make_node_class():
                     callback_group=self.polled_group, raw=True)
                 self.clock_waiter = Waiter(self.context, [self.bag_clock_sub])
 
+        def _protected(self, topic: str):
+            """The namespace prefix of a bag topic that is a live-system topic, else None."""
+            out = self.args.remaps.get(topic, topic)
+            for suffix in PROTECTED:
+                if out == suffix or out.endswith('/' + suffix):
+                    return out[:len(out) - len(suffix)]
+            return None
+
+        def _live_publisher(self, prefix: str):
+            """A topic of the live system in this namespace that someone else publishes."""
+            ours = {p.topic_name for p in self.publishers_by_topic.values()}
+            for suffix in PROTECTED:
+                name = self.resolve_topic_name(prefix + suffix)
+                if self.count_publishers(name) - (1 if name in ours else 0) > 0:
+                    return name
+            return None
+
+        def guard_live(self, topics, force: bool = False) -> None:
+            """Leave out the protected topics of a namespace where the live system publishes
+            (checked every LIVE_CHECK_S; never with --allow-live)."""
+            now = time.monotonic()
+            if self.args.allow_live or (not force and now < self._next_live_check):
+                return
+            self._next_live_check = now + LIVE_CHECK_S
+            for topic in topics:
+                prefix = self._protected(topic)
+                if prefix is None or topic in self.blocked:
+                    continue
+                live = self._live_publisher(prefix)
+                if live is not None:
+                    self.blocked.add(topic)
+                    cli.warn(PROG, f'{topic} is not replayed: {live} has a live publisher '
+                                   '(a drive or a driver runs there); --allow-live replays it '
+                                   'anyway')
+
         def prepare(self, topics) -> None:
             if self.args.follow_clock is not None:
                 self.subscribe_clock()
+            names = [name for name, _ in topics]
+            if not self.args.allow_live and any(self._protected(n) is not None for n in names):
+                deadline = time.monotonic() + LIVE_DISCOVERY_S    # let discovery report them
+                while time.monotonic() < deadline and not self.stop['why']:
+                    time.sleep(0.05)
+                self.guard_live(names, force=True)
+            self._topics = names
             for name, type_name in topics:
-                self.publisher_for(name, type_name)
+                if name not in self.blocked:
+                    self.publisher_for(name, type_name)
             if self.args.wait_for_subscribers is not None and self.publishers_by_topic:
                 deadline = time.monotonic() + self.args.wait_for_subscribers
                 while not self.stop['why'] and time.monotonic() < deadline:
@@ -260,6 +316,9 @@ def _make_node_class():
             """The publisher of message m's topic (cached), or None: not wanted or not
             playable."""
             if wanted is not None and m.topic not in wanted:
+                return None
+            self.guard_live(self._topics)
+            if m.topic in self.blocked:
                 return None
             pub = cache.get(m.topic)
             if pub is None:
