@@ -1,10 +1,15 @@
 """The driver's control loop: one thread that owns the ShiftController (ROS I/O, no Node).
 
 Pacing (driver.pacing):
-  realtime  cycles on absolute deadlines at driver.control_rate (pacing.DeadlineLoop) with the
-            newest feedback; the controller clock is the monotonic clock; missed periods are
-            skipped and counted. The messages go out from a sender thread (ros_io.OutputSender),
-            so a dead peer's DDS port cannot stall the loop.
+  realtime  phase-locked to the drive (pacing.PhaseLock): a cycle runs when the drive's
+            sample arrives; a sample that is not there 3/4 of a period after it was due is
+            replaced by a cycle on the absolute-deadline grid at driver.control_rate (before the
+            drive answers, while it is silent), so each cycle consumes exactly one fresh sample
+            when the drive streams, and timeouts keep their timing when it does not. The
+            controller clock is the monotonic clock; missed periods are counted. The thread
+            gets driver.rt_priority (SCHED_FIFO), driver.cpu_affinity, driver.lock_memory
+            (rt.py). The messages go out from a sender thread (ros_io.OutputSender), so a dead
+            peer's DDS port cannot stall the loop.
   feedback  one control step per feedback message (lockstep with the sim), the controller clock
             is the feedback stamp; no feedback for driver.feedback_wall_timeout (wall) ->
             FAULT. The messages go out in line (the sim waits for them).
@@ -25,7 +30,8 @@ from . import conversions as cv
 from .constants import FAULT_NAMES, PHASE_DISABLED, PHASE_FAULT, REACTION_M2_HOLDS
 from .controller import COMMAND_MAX_LEAD, FEEDBACK_DUPLICATE, FEEDBACK_REJECTED
 from .cycle_output import CycleOutput
-from .pacing import DeadlineLoop, LoopStats
+from . import rt
+from .pacing import LoopStats, PhaseLock
 from .ros_io import Waiter, name_os_thread, take_all, take_latest
 
 __all__ = ['ControlLoop', 'WARN_PERIOD_S', 'TRANSITION_WAIT_S']
@@ -55,7 +61,8 @@ class ControlLoop:
         self.use_sim_time = bool(node.get_parameter('use_sim_time').value)
         self.stats = LoopStats(4096)
         self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub,
-                                  drv.pacing == 'realtime', self._on_slow_publish)
+                                  drv.pacing == 'realtime', self._on_slow_publish,
+                                  self._sender_scheduling)
         self._cmds = []
         self.samples = 0                   # feedback samples decoded
         self.drive_answers = False         # the newest sample says the drive applies our efforts
@@ -65,6 +72,8 @@ class ControlLoop:
         self._faults_logged = 0
         self._running = False
         self._thread = None
+        self.phase = None                  # realtime pacing: the PhaseLock (its counters)
+        self.scheduling = 'normal (feedback pacing)'   # the control thread's policy, in words
 
     # ---- the thread -------------------------------------------------------------------------
     def start(self) -> None:
@@ -126,19 +135,29 @@ class ControlLoop:
     # ---- the two pacings --------------------------------------------------------------------
     def _run_realtime(self) -> None:
         ctrl, stats, mono_ns = self.ctrl, self.stats, time.monotonic_ns
-        loop = DeadlineLoop(self.drv.control_rate)
-        loop.start()
+        self._apply_realtime_scheduling()
+        lock = self.phase = PhaseLock(self.drv.control_rate)
+        waiter = Waiter(self.node.context, [self.fb_sub], self.guard)
         fb_stamp_ns = 0
+        lock.start(mono_ns())
         while self._running:
-            self.output.figures.overruns += loop.wait()
+            wait_ns = lock.timeout_ns(mono_ns())
+            if wait_ns:
+                waiter.wait(wait_ns)
             if not self._running:
                 break
+            got, n = take_latest(self.fb_sub)
             start_ns = mono_ns()
             t = start_ns * 1e-9
+            if got is None and lock.timeout_ns(start_ns):
+                # woken by a service request or a transition, not by the drive: serve it and
+                # wait on for the sample
+                self._service_requests(t)
+                continue
+            self.output.figures.overruns += lock.cycle(start_ns, n)
             wall_ns = self._ros_now_ns()
             self._service_requests(t)
             self._take_commands(t, wall_ns * 1e-9 - t)
-            got, _n = take_latest(self.fb_sub)
             if got is not None:
                 fb = cv.unpack_feedback(got[0])
                 if fb is None:
@@ -147,10 +166,29 @@ class ControlLoop:
                     self._feedback(ctrl, t, fb)
                     fb_stamp_ns = fb[0]
             out = ctrl.step(t, self._enabled())
-            period = loop.last_period if loop.last_period == loop.last_period else 0.0
+            period = lock.last_period if lock.last_period == lock.last_period else 0.0
             self._publish_cycle(out, wall_ns, fb_stamp_ns or wall_ns, period,
                                 (mono_ns() - start_ns) * 1e-9)
             stats.add(period, (mono_ns() - start_ns) * 1e-9)
+
+    def _sender_scheduling(self) -> None:
+        # the sender thread carries the efforts: the control thread's scheduling, no memory
+        # lock of its own (mlockall is per process); its problems are the control thread's
+        drv = self.drv
+        rt.apply_to_this_thread(drv.rt_priority, rt.parse_cpus(drv.cpu_affinity), False)
+
+    def _apply_realtime_scheduling(self) -> None:
+        """driver.rt_priority / cpu_affinity / lock_memory on this thread (rt.py), once; what
+        is not permitted is one warning, and the loop runs on as it is."""
+        drv = self.drv
+        cpus = rt.parse_cpus(drv.cpu_affinity)
+        rt.freeze_heap()
+        problems = rt.apply_to_this_thread(drv.rt_priority, cpus, drv.lock_memory)
+        if not problems:     # the threads the loop depends on (rt.raise_process_threads)
+            problems = rt.raise_process_threads(drv.rt_priority, cpus)[1]
+        self.scheduling = rt.describe_this_thread()
+        if problems:
+            self.node.get_logger().warn('real-time scheduling: ' + '; '.join(problems))
 
     def _run_feedback(self) -> None:
         ctrl, stats, mono_ns = self.ctrl, self.stats, time.monotonic_ns

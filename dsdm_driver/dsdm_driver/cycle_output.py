@@ -23,7 +23,7 @@ class CycleOutput:
     self-measurement State carries (cycle period, compute time, overruns)."""
 
     def __init__(self, ctrl, drv, effort_pub, state_pub, joint_pub, realtime: bool,
-                 on_slow=None):
+                 on_slow=None, thread_setup=None):
         self.effort_pub, self.state_pub, self.joint_pub = effort_pub, state_pub, joint_pub
         self.figures = cv.LoopFigures()
         self._source = cv.StateSource(ctrl, self.figures)
@@ -36,7 +36,8 @@ class CycleOutput:
         self._joint_msg = JointState()
         self._joint_msg.name = [drv.joint_name]
         self._joint_every = max(1, int(round(drv.control_rate / drv.joint_state_rate)))
-        self.sender = OutputSender(effort_pub, on_slow=on_slow) if realtime else None
+        self.sender = (OutputSender(effort_pub, on_slow=on_slow, thread_setup=thread_setup)
+                       if realtime else None)
 
     def publish(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
                 compute: float) -> None:

@@ -56,6 +56,17 @@ class DiagnosticsWindow:
         v['period_jitter_std'] = v.pop('period_std')
         overruns = loop.output.figures.overruns if loop is not None else 0
         v['overruns'] = overruns
+        phase = loop.phase if loop is not None else None
+        if phase is not None:      # realtime pacing: cycles by fresh samples consumed (PhaseLock)
+            v.update({'cycles_without_sample': phase.fresh[0],
+                      'cycles_with_one_sample': phase.fresh[1],
+                      'cycles_with_several_samples': phase.fresh[2],
+                      # [s] the longest wait for the drive's next sample: what feedback_timeout
+                      # must cover on this machine (README, "Timeouts")
+                      'feedback_gap_max': phase.take_window_gap_max(),
+                      'feedback_gap_max_since_start': phase.gap_max_ns * 1e-9})
+        if loop is not None:
+            v['scheduling'] = loop.scheduling
         v.update({'command_stale': o.command_stale, 'mode': o.mode,
                   'mode_commanded': o.mode_commanded, 'torque_commanded': o.torque_commanded,
                   'nullspace_scale': o.nullspace_scale, 'torque_residual': o.torque_residual,

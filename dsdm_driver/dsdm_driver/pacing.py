@@ -130,3 +130,73 @@ class DeadlineLoop:
         self.next_ns += self.period_ns
         self.cycles += 1
         return skipped
+
+
+# [periods] how late past its expected arrival a sample may be before a cycle runs without it:
+# most of a period, so that jitter of the drive's stream does not split a cycle in two, and
+# less than one, so that a sample the drive missed gives its own cycle before the next one
+PHASE_SLACK = 0.75
+
+
+class PhaseLock:
+    """Realtime pacing of the driver, locked to the drive's sample stream (README, "Pacing").
+
+    A cycle runs when the drive's sample arrives: the next one is then expected one period
+    later, and if it is not there by `slack` periods after that, a fallback cycle runs without
+    it on the absolute-deadline grid (next += period, whole missed periods skipped and counted
+    as in DeadlineLoop): before the drive answers, and while it is silent, the loop still runs
+    at the control rate, so command and feedback timeouts keep their timing. Each cycle is
+    counted by the number of fresh samples it consumed (`fresh`: 0, exactly 1, 2 or more);
+    exactly one is the goal. No allocation per cycle.
+    """
+
+    def __init__(self, rate_hz: float, slack: float = PHASE_SLACK):
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.slack_ns = int(round(slack * self.period_ns))
+        self.deadline_ns = 0          # fallback: a cycle runs at this instant without a sample
+        self.cycles = 0
+        self.fresh = [0, 0, 0]        # cycles that consumed 0, 1, >= 2 fresh samples
+        self.overruns = 0             # periods missed: skipped deadlines, samples not answered
+        self.last_start_ns = 0
+        self.last_period = math.nan   # [s] start-to-start of the last two cycles
+        self.last_sample_ns = 0       # the last cycle that had a fresh sample
+        self.gap_max_ns = 0           # longest time between cycles with a fresh sample
+        self.window_gap_max_ns = 0    # the same since take_window_gap_max()
+
+    def start(self, now_ns: int) -> None:
+        self.deadline_ns = now_ns + self.period_ns
+
+    def take_window_gap_max(self) -> float:
+        """[s] the longest feedback gap since the last call (diagnostics), and a new window."""
+        g, self.window_gap_max_ns = self.window_gap_max_ns, 0
+        return g * 1e-9
+
+    def timeout_ns(self, now_ns: int) -> int:
+        """How long to wait for a sample before the fallback cycle is due (0: due now)."""
+        return max(0, self.deadline_ns - now_ns)
+
+    def cycle(self, now_ns: int, samples: int) -> int:
+        """A cycle starts at now_ns having taken `samples` fresh samples (0: the fallback);
+        returns the periods missed since the last cycle."""
+        period = self.period_ns
+        if samples:
+            missed = samples - 1                 # samples that arrived while we were busy
+            self.deadline_ns = now_ns + period + self.slack_ns
+            if self.last_sample_ns:
+                gap = now_ns - self.last_sample_ns
+                if gap > self.window_gap_max_ns:
+                    self.window_gap_max_ns = gap
+                    if gap > self.gap_max_ns:
+                        self.gap_max_ns = gap
+            self.last_sample_ns = now_ns
+        else:
+            late = now_ns - self.deadline_ns
+            missed = late // period if late >= period else 0
+            self.deadline_ns += (missed + 1) * period
+        self.overruns += missed
+        self.fresh[2 if samples >= 2 else samples] += 1
+        if self.last_start_ns:
+            self.last_period = (now_ns - self.last_start_ns) * 1e-9
+        self.last_start_ns = now_ns
+        self.cycles += 1
+        return missed

@@ -166,6 +166,14 @@ SPECS: tuple[ParamSpec, ...] = (
     _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint'),
     _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
        low_open=True),
+    # real-time scheduling of the control and sender threads (realtime pacing; rt.py)
+    _i('driver.rt_priority', '-', 'SCHED_FIFO priority of the control thread and its sender '
+       'thread in realtime pacing (0 = the normal scheduler; ros2_control uses 50); applied '
+       'when permitted, else one warning', 0, 99),
+    _s('driver.cpu_affinity', 'CPUs the control and sender threads run on: "" = all, "1", '
+       '"0,2", "2-3"'),
+    _b('driver.lock_memory', 'lock the process memory in RAM (mlockall: no page fault in the '
+       'loop; needs CAP_IPC_LOCK or a memlock limit)'),
 )
 
 
@@ -239,6 +247,12 @@ def _cross_check(values: Mapping[str, Any]) -> None:
                 f"driver.w_eps: {values['driver.w_eps']} rad/s is within two M1 encoder counts "
                 f'per control period ({2.0 * quantum:.3g} rad/s with plant.m1_encoder_ticks and '
                 'driver.control_rate): the encoder cannot resolve it')
+    if has('driver.cpu_affinity'):
+        from .rt import parse_cpus
+        try:
+            parse_cpus(values['driver.cpu_affinity'])
+        except ValueError as e:
+            raise ParameterError(f'driver.cpu_affinity: {e}') from None
     if has('driver.feedback_wall_timeout', 'driver.feedback_timeout') and \
             values['driver.feedback_wall_timeout'] < values['driver.feedback_timeout']:
         raise ParameterError('driver.feedback_wall_timeout: must not be shorter than '

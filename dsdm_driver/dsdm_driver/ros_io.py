@@ -207,8 +207,9 @@ class OutputSender:
     SLOW_PUBLISH_S = 0.1   # a publish this long is reported through on_slow(seconds)
 
     def __init__(self, effort_publisher, max_queued: int = 2000, name: str = 'dsdm_output_tx',
-                 on_slow=None):
+                 on_slow=None, thread_setup=None):
         self._effort_pub = effort_publisher
+        self._thread_setup = thread_setup     # called first in the thread (its scheduling)
         self._on_slow = on_slow
         self._cv = threading.Condition(threading.Lock())
         self._effort = None
@@ -264,6 +265,8 @@ class OutputSender:
 
     def _loop(self) -> None:
         name_os_thread(self._thread.name.encode())
+        if self._thread_setup is not None:
+            self._thread_setup()
         cv, q = self._cv, self._queue
         while True:
             with cv:

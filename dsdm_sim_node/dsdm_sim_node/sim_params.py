@@ -38,6 +38,8 @@ SIM_SPECS = (
     _i('sim.seed', '-', 'noise seed', 0, (1 << 31) - 1),
     _s('sim.scenario', 'scenario name in config/scenarios, or a path; empty = free motion'),
     _b('sim.publish_clock', 'publish /clock (lockstep)'),
+    _i('sim.rt_priority', '-', 'SCHED_FIFO priority of the realtime loop thread (0 = the normal '
+       'scheduler); applied when permitted, else one warning', 0, 99),
     # injected fault (one; a scenario's faults: list gives any number; faults.py)
     _s('sim.fault', 'injected fault; empty = none', ('',) + FAULT_TYPES),
     _f('sim.fault_time', 's', 'onset of the injected fault, sim time', 0.0, 1e6),

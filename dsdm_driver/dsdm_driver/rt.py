@@ -1,0 +1,159 @@
+"""Real-time scheduling of a 1 kHz thread, like ros2_control's controller_manager (no ROS).
+
+`apply_to_this_thread(priority, cpus, lock_memory)` gives the calling thread SCHED_FIFO at
+`priority` (1..99; 0 = leave it to the normal scheduler), pins it to `cpus` (a set of CPU
+numbers; empty = all) and, with `lock_memory`, locks the process's memory (mlockall: no page
+fault in the loop). Linux applies sched_setscheduler and sched_setaffinity with pid 0 to the
+calling thread only, so the executor's thread and DDS's stay as they are. What cannot be done
+(no permission: an unprivileged user without CAP_SYS_NICE or an rtprio limit; a CPU that does
+not exist) is returned as one sentence per problem, to be logged once; nothing raises.
+controller_manager's default priority is 50; `chrt -f 50` does the same from outside.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import os
+import sys
+
+__all__ = ['freeze_heap', 'apply_to_this_thread', 'raise_process_threads', 'parse_cpus',
+           'current_policy', 'describe_this_thread', 'RECEPTION_THREADS']
+
+# Fast DDS's shared-memory reception threads ('dds.shm.<port>'; not the port watchdog
+# 'dds.shm.wdog'): they take each sample from the shared-memory port and wake the wait set, so
+# every feedback (driver) and every effort (drive) passes through one of them. Left to the
+# normal scheduler, a busy computer delays them by whole time slices (tens of ms; README,
+# "Real-time scheduling").
+RECEPTION_THREADS = 'dds.shm.'
+_NOT_RECEPTION = ('dds.shm.wdog',)
+# A real-time thread that wakes while another thread holds the GIL waits until the holder lets
+# go: at the latest after Python's switch interval, 5 ms by default, a whole feedback timeout
+# on a 1 kHz loop. 0.5 ms bounds that wait (at the cost of more GIL hand-overs, microseconds).
+GIL_SWITCH_INTERVAL_S = 0.0005
+
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def parse_cpus(text: str) -> set[int]:
+    """'' -> set() (all CPUs); '1' / '0,2' / '0-3' -> {1} / {0, 2} / {0, 1, 2, 3}. ValueError
+    with the reason on anything else."""
+    out: set[int] = set()
+    for part in (p.strip() for p in text.split(',') if p.strip()):
+        lo, dash, hi = part.partition('-')
+        if not lo.isdigit() or (dash and not hi.isdigit()):
+            raise ValueError(f'{part!r} is not a CPU number or range (e.g. "1", "0,2", "0-3")')
+        a, b = int(lo), int(hi) if hi else int(lo)
+        if b < a:
+            raise ValueError(f'{part!r}: the range is reversed')
+        out.update(range(a, b + 1))
+    return out
+
+
+def current_policy() -> tuple[str, int]:
+    """(policy name, priority) of the calling thread."""
+    pol = os.sched_getscheduler(0)
+    names = {os.SCHED_OTHER: 'SCHED_OTHER', os.SCHED_FIFO: 'SCHED_FIFO',
+             os.SCHED_RR: 'SCHED_RR'}
+    return names.get(pol, str(pol)), os.sched_getparam(0).sched_priority
+
+
+def freeze_heap() -> None:
+    """Leave every object alive now (modules, the node, the message types: ~34,000 objects)
+    out of all later garbage collections (gc.freeze). A full collection scans them otherwise,
+    and it holds the GIL while it does: 18.6 ms measured here, every thread of the process
+    stopped, a whole feedback timeout. After the freeze it takes well under a millisecond.
+    Call once start-up is done, before the 1 kHz loop."""
+    import gc
+    gc.collect()
+    gc.freeze()
+
+
+def describe_this_thread() -> str:
+    """The calling thread's scheduling in words, for /diagnostics, e.g. 'SCHED_FIFO 50, CPUs
+    0-1, memory locked'."""
+    pol, prio = current_policy()
+    cpus = sorted(os.sched_getaffinity(0))
+    span = (f'{cpus[0]}-{cpus[-1]}' if cpus == list(range(cpus[0], cpus[-1] + 1)) and
+            len(cpus) > 1 else ','.join(map(str, cpus)))
+    locked = False
+    try:
+        with open('/proc/self/status') as f:
+            for line in f:
+                if line.startswith('VmLck:'):
+                    locked = int(line.split()[1]) > 0
+    except (OSError, ValueError, IndexError):
+        pass
+    return (f'{pol}{f" {prio}" if prio else ""}, CPUs {span}, memory '
+            f'{"locked" if locked else "not locked"}')
+
+
+OTHER_THREADS_PRIORITY = 1   # SCHED_FIFO of the process's other threads
+
+
+def raise_process_threads(priority: int, cpus: set[int]) -> tuple[int, list[str]]:
+    """The rest of this process onto SCHED_FIFO, once the loop's own thread has it:
+
+      - the middleware's reception threads (RECEPTION_THREADS) get `priority` (and `cpus`):
+        every sample the loop waits for passes through one of them;
+      - every other thread still on the normal scheduler (the executor's, Fast DDS's event,
+        discovery and writer threads) gets OTHER_THREADS_PRIORITY: above every normal
+        process, below the loop. Each of them at times holds what the loop needs next: the
+        GIL, or a DataWriter's mutex (a write waits for it while the event thread sends a
+        heartbeat). Preempted by another process while holding it, it stalled the loop by
+        5 to 140 ms here while processes started nearby (README, "Real-time scheduling").
+    Returns (threads changed, problems)."""
+    if priority <= 0:
+        return 0, []
+    try:
+        tids = os.listdir('/proc/self/task')
+    except OSError as e:
+        return 0, [f'/proc/self/task: {e.strerror}']
+    changed, problems = 0, []
+    for tid in tids:
+        t = int(tid)
+        try:
+            with open(f'/proc/self/task/{tid}/comm') as f:
+                name = f.read().strip()
+            if os.sched_getscheduler(t) != os.SCHED_OTHER:
+                continue                   # the loop's threads, or already done
+            reception = name.startswith(RECEPTION_THREADS) and name not in _NOT_RECEPTION
+            os.sched_setscheduler(t, os.SCHED_FIFO, os.sched_param(
+                priority if reception else min(priority, OTHER_THREADS_PRIORITY)))
+            if reception and cpus:
+                os.sched_setaffinity(t, cpus)
+            changed += 1
+        except PermissionError:
+            return changed, ['SCHED_FIFO for the process\'s other threads not permitted']
+        except (OSError, ValueError):
+            continue                       # ended meanwhile
+    return changed, problems
+
+
+def apply_to_this_thread(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
+    """Apply what is asked (module doc); the problems, as sentences (empty: all applied)."""
+    problems = []
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL_S))
+        except PermissionError:
+            problems.append(f'SCHED_FIFO priority {priority} not permitted (needs root, '
+                            'CAP_SYS_NICE or an rtprio limit: /etc/security/limits.conf); the '
+                            'loop runs with the normal scheduler')
+        except OSError as e:
+            problems.append(f'SCHED_FIFO priority {priority}: {e.strerror}')
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+        except OSError as e:
+            problems.append(f'CPU affinity {sorted(cpus)}: {e.strerror} (this machine has CPUs '
+                            f'0-{(os.cpu_count() or 1) - 1})')
+    if lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+            err = ctypes.get_errno()
+            problems.append('mlockall: ' + (os.strerror(err) if err != errno.EPERM else
+                                            'not permitted (needs CAP_IPC_LOCK or a memlock '
+                                            'limit)'))
+    return problems

@@ -1,0 +1,140 @@
+"""Unit tests of the realtime pacing (pacing.PhaseLock) and of the real-time scheduling helpers
+(rt.py): pure logic on integers, no rclpy, no processes."""
+import os
+import threading
+
+import pytest
+
+from dsdm_driver import params as P
+from dsdm_driver import rt
+from dsdm_driver.pacing import PHASE_SLACK, PhaseLock
+
+MS = 1_000_000   # ns
+
+
+def _drive(lock, arrivals, end_ns):
+    """Run the lock's decisions against sample arrival instants [ns] (the way the control
+    loop does: wait for a sample until the fallback deadline). Returns the cycle instants and
+    the samples each consumed."""
+    cycles = []
+    pending = sorted(arrivals)
+    now = 0
+    lock.start(now)
+    while now < end_ns:
+        deadline = now + lock.timeout_ns(now)
+        due = [a for a in pending if a <= deadline]
+        if due:
+            now = max(now, due[0])
+            taken = [a for a in pending if a <= now]
+            pending = pending[len(taken):]
+        else:
+            now, taken = deadline, []
+        lock.cycle(now, len(taken))
+        cycles.append((now, len(taken)))
+    return cycles
+
+
+def test_a_steady_stream_gives_one_cycle_per_sample_at_its_arrival():
+    lock = PhaseLock(1000.0)
+    arrivals = [k * MS + 300_000 for k in range(1000)]   # 0.3 ms into each period
+    cycles = _drive(lock, arrivals, 999 * MS)
+    assert lock.fresh == [0, 1000, 0]
+    assert [t for t, _ in cycles] == arrivals                 # each cycle on its sample
+    assert lock.overruns == 0
+    assert lock.gap_max_ns == MS
+
+
+def test_without_a_drive_the_fallback_keeps_the_control_rate():
+    lock = PhaseLock(1000.0)
+    cycles = _drive(lock, [], 100 * MS)
+    assert [t for t, _ in cycles] == [k * MS for k in range(1, 101)]
+    assert lock.fresh == [100, 0, 0] and lock.overruns == 0
+
+
+def test_a_sample_late_by_less_than_the_slack_is_waited_for():
+    """Jitter of most of a period: still exactly one fresh sample per cycle."""
+    lock = PhaseLock(1000.0)
+    late = int(0.9 * PHASE_SLACK * MS)
+    arrivals = [k * MS + (late if k % 7 == 0 else 0) for k in range(1, 201)]
+    _drive(lock, arrivals, 200 * MS)
+    assert lock.fresh[0] == 0 and lock.fresh[2] == 0
+
+
+def test_a_missing_sample_gives_one_fallback_cycle_then_relocks():
+    lock = PhaseLock(1000.0)
+    arrivals = [k * MS for k in range(100) if k != 50]
+    cycles = _drive(lock, arrivals, 99 * MS)
+    fallback = [t for t, n in cycles if n == 0]
+    # expected at 50 ms, waited for until 50 ms + slack, then a cycle without it; the next
+    # sample has a cycle of its own
+    assert fallback == [50 * MS + int(PHASE_SLACK * MS)]
+    assert lock.fresh == [1, 99, 0]
+    assert lock.gap_max_ns == 2 * MS
+
+
+def test_a_burst_after_a_stall_is_one_cycle_and_counted():
+    """The loop was held up for 5 periods: the samples that queued meanwhile are taken in one
+    cycle (the newest used), counted as several, their periods as missed."""
+    lock = PhaseLock(1000.0)
+    lock.start(0)
+    lock.cycle(1 * MS, 1)
+    assert lock.cycle(7 * MS, 6) == 5
+    assert lock.fresh == [0, 1, 1] and lock.overruns == 5
+    assert lock.take_window_gap_max() == pytest.approx(6e-3)
+    assert lock.take_window_gap_max() == 0.0          # a new window
+    assert lock.gap_max_ns == 6 * MS
+
+
+def test_a_late_fallback_skips_whole_periods():
+    lock = PhaseLock(1000.0)
+    lock.start(0)
+    assert lock.cycle(int(4.5 * MS), 0) == 3      # due at 1 ms, ran at 4.5 ms
+    assert lock.timeout_ns(int(4.5 * MS)) == int(0.5 * MS)   # back on the 1 ms grid
+
+
+def test_parse_cpus():
+    assert rt.parse_cpus('') == set()
+    assert rt.parse_cpus('1') == {1}
+    assert rt.parse_cpus('0, 2') == {0, 2}
+    assert rt.parse_cpus('0-3') == {0, 1, 2, 3}
+    for bad in ('x', '3-1', '1-', '-1', '1.5'):
+        with pytest.raises(ValueError):
+            rt.parse_cpus(bad)
+
+
+def test_cpu_affinity_parameter_is_validated_by_the_schema():
+    values = P.SCHEMA.load_file(P.default_parameter_file(), ('plant', 'driver'))
+    values['driver.cpu_affinity'] = '1-0'
+    with pytest.raises(P.ParameterError, match='driver.cpu_affinity.*reversed'):
+        P.SCHEMA.validate_set(values, ('plant', 'driver'))
+    values['driver.cpu_affinity'] = '0-1'
+    assert P.SCHEMA.validate_set(values, ('plant', 'driver'))['driver.cpu_affinity'] == '0-1'
+
+
+def _in_thread(fn):
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault('r', fn()))
+    th.start()
+    th.join()
+    return out['r']
+
+
+def test_scheduling_is_applied_or_refused_in_one_sentence():
+    """SCHED_FIFO on a fresh thread of this process (root here, an rtprio limit elsewhere), or
+    the reason it is not permitted; a CPU that does not exist is a sentence, not an
+    exception. The test's own thread is left alone."""
+    before = os.sched_getscheduler(0)
+
+    def apply():
+        problems = rt.apply_to_this_thread(10, set(), False)
+        return problems, rt.current_policy()
+    problems, (policy, prio) = _in_thread(apply)
+    if problems:
+        assert 'not permitted' in problems[0] and policy == 'SCHED_OTHER'
+    else:
+        assert (policy, prio) == ('SCHED_FIFO', 10)
+    bad = _in_thread(lambda: rt.apply_to_this_thread(0, {4096}, False))
+    assert len(bad) == 1 and 'CPU affinity [4096]' in bad[0]
+    assert _in_thread(lambda: rt.apply_to_this_thread(0, set(), False)) == []
+    assert os.sched_getscheduler(0) == before
+    assert rt.describe_this_thread().startswith(('SCHED_OTHER', 'SCHED_FIFO'))
