@@ -13,15 +13,26 @@ PYTEST_ARGS ?=
 BENCH_ARGS ?=
 TESTS ?= test
 REALTIME ?= 0
+SCENARIO ?=
 
-.PHONY: help setup build test demo bench clean
+.PHONY: help setup build test demo bench bench-session clean
 
 help:
-	@echo "make demo    run the main job (sets up the workspace first)"
-	@echo "make test    run the tests (sets up the workspace first)"
-	@echo "make bench   run the benchmarks"
-	@echo "make setup   only set up: .venv (pinned wheels), CMake fix, colcon build"
-	@echo "make clean   remove build/, install/, log/ (keeps .venv)"
+	@echo "make demo           run the main job (sets up the workspace first)"
+	@echo "make test           run the tests (sets up the workspace first)"
+	@echo "make bench          run the benchmarks (runs/bench/results.json)"
+	@echo "make bench-session  the realtime pair for 10 min on a busy machine (runs/bench_session)"
+	@echo "make setup          only set up: .venv (pinned wheels), CMake fix, colcon build"
+	@echo "make clean          remove build/, install/, log/ (keeps .venv)"
+	@echo ""
+	@echo "variables (make demo REALTIME=1 SCENARIO=stiff_object, make test TESTS=test/test_plant.py):"
+	@echo "  DOMAIN=N       ROS_DOMAIN_ID of the run (default: one of 11-90 picked from the PID)"
+	@echo "  REALTIME=1     demo at 1 kHz wall clock (realtime sim + driver) instead of lockstep"
+	@echo "  SCENARIO=NAME  demo: only this scenario (a name of config/scenarios, spec_table, or a"
+	@echo "                 scenario file's path); several: SCENARIO=\"stiff_object fixed_ground\""
+	@echo "  TESTS=PATHS    test: only these test files or node ids (default: test)"
+	@echo "  PYTEST_ARGS=.. test: more pytest options, e.g. PYTEST_ARGS=\"-q -k watchdog\""
+	@echo "  BENCH_ARGS=..  bench: e.g. BENCH_ARGS=--quick; bench-session: e.g. \"--minutes 2\""
 
 setup build:
 	@bash .setup/setup.sh
@@ -32,10 +43,14 @@ test: setup
 	  if [ $$rc -eq 5 ]; then echo "[test] pytest collected no tests (exit 5)"; rc=0; fi && exit $$rc
 
 demo: setup
-	@$(RUN_ENV) && python -m dsdm_sim_node.demo $(if $(filter 1,$(REALTIME)),--realtime,)
+	@$(RUN_ENV) && python -m dsdm_sim_node.demo $(if $(filter 1,$(REALTIME)),--realtime,) \
+	  $(if $(strip $(SCENARIO)),--only $(SCENARIO),)
 
 bench: setup
 	@$(RUN_ENV) && cd test && python -m bench --out $(CURDIR)/runs/bench $(BENCH_ARGS)
+
+bench-session: setup
+	@$(RUN_ENV) && cd test && python -m bench.session --out $(CURDIR)/runs/bench_session $(BENCH_ARGS)
 
 clean:
 	rm -rf build install log

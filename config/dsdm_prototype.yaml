@@ -51,7 +51,10 @@
                                      # report it; "fault": latch a fault (zero torque, brake engaged)
       engage_timeout: 0.060          # [s] brake request -> engaged (sensed, or w1 held at 0)
       command_timeout: 0.2           # [s] no valid command for this long -> tau_d = 0, mode kept
-      feedback_timeout: 0.010        # [s] no feedback for this long -> FAULT
+      feedback_timeout: 0.5          # [s] no feedback for this long -> FAULT (realtime: wall
+                                     # clock; lockstep: a gap between feedback stamps). 0.5 s
+                                     # covers the ~0.34-0.47 s DDS stalls measured when any
+                                     # process joins the domain (README, Timeouts)
       feedback_wall_timeout: 0.5     # [s wall] feedback pacing: no feedback at all for this long
                                      # -> FAULT (lockstep sim time stands still while it waits)
       auto_downshift_on_contact: true    # [bool] the contact detector requests HF by itself
@@ -72,13 +75,19 @@
                                      # (0 = off; quantisation noise <= 0.004 on the prototype)
       joint_name: "dsdm_joint"       # sensor_msgs/JointState name of the output joint
       joint_state_rate: 100.0        # [Hz] joint_states publication rate (<= control_rate)
+      # real-time scheduling, realtime pacing only (README, "Real-time scheduling"):
+      rt_priority: 50                # [-] SCHED_FIFO priority of the control + sender threads,
+                                     # 0 = normal scheduler (ros2_control's default is 50)
+      cpu_affinity: ""               # [CPU list] "" = all CPUs; "1", "0,2" or "2-3" to pin them
+      lock_memory: false             # [bool] mlockall (no page faults; needs CAP_IPC_LOCK)
 
     sim:
       pacing: "lockstep"             # "realtime": 1 kHz on absolute deadlines; "lockstep": feedback
                                      # k, wait for the effort answering k, integrate one period
       rate: 1000.0                   # [Hz] simulation / feedback rate
       substeps: 20                   # [-] integration sub-steps per period (>= 10)
-      effort_timeout: 0.020          # [s] drive watchdog: no effort -> zero torque, brake engaged
+      effort_timeout: 0.5            # [s] drive watchdog: no effort -> zero torque, brake engaged
+                                     # (armed by the first enabling effort; README, Timeouts)
       lockstep_timeout: 0.5          # [s wall] lockstep: wait this long for an answer, then step
       brake_sensed: true             # [bool] feedback reports the brake state (a sensor exists)
       velocity_filter_cutoff: 300.0  # [Hz] first-order filter on finite-difference velocity (0 = raw)
@@ -88,6 +97,8 @@
       seed: 1                        # [-] noise seed (runs are bit-identical for equal seeds)
       scenario: ""                   # scenario name in config/scenarios or a path; "" = free motion
       publish_clock: true            # [bool] publish /clock (lockstep) so use_sim_time nodes follow
+      rt_priority: 50                # [-] SCHED_FIFO priority of the realtime loop thread
+                                     # (0 = normal scheduler); applied when permitted
       # --- injected fault (dsdm_sim_node/faults.py; a scenario's faults: list gives several) ---
       fault: ""                      # "" = none | brake_no_engage | brake_late | brake_slip |
                                      # encoder_jump | encoder_frozen | feedback_dropout |

@@ -32,6 +32,7 @@ _ns_counter = itertools.count()
 def pytest_configure(config):
     config.addinivalue_line('markers', 'integration: starts real node processes over DDS')
     config.addinivalue_line('markers', 'e2e: end-to-end check of the main job')
+    config.addinivalue_line('markers', 'realtime: 1 kHz wall-clock sim and driver processes')
 
 
 @pytest.fixture(scope='session', autouse=True)

@@ -142,3 +142,12 @@ def test_report_program_writes_table_json_and_plots(tmp_path):
     assert table == r.stdout[:len(table)]
     rows = [x for x in table.splitlines() if x.strip()[:1].isdigit()]
     assert len(rows) == 2 and 'contact' in rows[1] and '26.1' in rows[1]
+
+
+def test_plot_titles_name_the_run():
+    """The prep_on and prep_off bags of one scenario are both called bag/: the plots' titles
+    carry the run's directory too, so the two overviews can be told apart."""
+    from dsdm_driver.bag.report import run_name
+    on = run_name('/tmp/runs/constant_speed_shift/prep_on/bag/')
+    off = run_name('/tmp/runs/constant_speed_shift/prep_off/bag')
+    assert on == 'prep_on/bag' and off == 'prep_off/bag'

@@ -283,7 +283,7 @@ def test_feedback_watchdog_faults_and_clear_fault_needs_feedback_back():
 
 def test_feedback_gap_is_a_fault_only_with_stamp_time():
     for pacing, faults in (('feedback', True), ('realtime', False)):
-        c = ctrl(pacing=pacing)
+        c = ctrl(pacing=pacing, feedback_timeout=0.01)
         s = Script(c)
         s.command(0.0, HS)
         s.step()

@@ -124,3 +124,45 @@ def test_constant_speed_shift_with_and_without_preparation(tmp_path):
     # request -> engaged includes the 15 ms brake delay in both: see README (benchmarks) for
     # why about 2x is what M2's torque-speed envelope allows at this speed
     assert off['engage_duration'] >= 1.8 * on['engage_duration']
+
+
+def _demo(tmp_path, *args, timeout=600):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, '-m', 'dsdm_sim_node.demo', '--out', str(tmp_path),
+                           *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_demo_fails_with_the_reason_on_a_broken_scenario(tmp_path):
+    """A scenario whose down-shift faults: the demo exits 1 and prints the driver's fault."""
+    path = os.path.join(os.path.dirname(__file__), 'data', 'broken_stiff_object.yaml')
+    r = _demo(tmp_path, '--only', path)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert 'demo FAILED' in r.stdout
+    assert 'FAILED: the driver faulted:' in r.stdout and 'sync' in r.stdout, r.stdout
+
+
+def test_demo_unknown_scenario_is_a_usage_error(tmp_path):
+    r = _demo(tmp_path, '--only', 'no_such_scenario', timeout=60)
+    assert r.returncode == 2
+    assert 'no_such_scenario' in r.stderr and 'Traceback' not in r.stderr
+
+
+@pytest.mark.realtime
+def test_demo_realtime_end_to_end(tmp_path):
+    """`make demo REALTIME=1` for the stiff object: the realtime sim and driver at their
+    default timeouts, start-up included (the drive arms its watchdog on the first enabling
+    effort; the driver enables the torque once the drive answers): the contact down-shift
+    completes, nothing faults, exit 0."""
+    r = _demo(tmp_path, '--realtime', '--only', 'stiff_object')
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert 'demo finished' in r.stdout and 'FAILED' not in r.stdout
+    with open(tmp_path / 'stiff_object' / 'report' / 'summary.json') as f:
+        summary = json.load(f)
+    assert summary['summary']['downshifts_engaged'] >= 1
+    assert summary['driver']['faults'] == []
+    first = summary['downshifts'][0]
+    assert first['trigger'] == 'contact'
+    # the true contact and lock instants are on the stamps' clock (wall time here): the seed's
+    # contact -> HF figure is a few tens of ms, as in lockstep
+    assert 0.0 < first['contact_to_hf'] < 0.1, first

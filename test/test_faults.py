@@ -228,7 +228,8 @@ def test_driver_restart_while_the_plant_moves_comes_up_disabled_with_the_brake_e
     """The driver dies at 0.2 s (no answers: the drive's watchdog trips after effort_timeout,
     its power-off brake closes), a new one starts at 0.25 s and answers with the fail-safe
     (DISABLED) until enabled at 0.3 s; it then resumes in HIGH_FORCE, not HS."""
-    r = run('constant_speed_shift', 0.4, CSS, restart_driver=(0.2, 0.25, 0.3))
+    r = run('constant_speed_shift', 0.4, CSS, restart_driver=(0.2, 0.25, 0.3),
+            sim={'effort_timeout': 0.02})          # the drive's watchdog trips in the gap
     up = [x for x in r.rows if 0.25 - 1e-9 <= x.t < 0.3 - 1e-9]
     assert up and all(x.answered and x.phase == C.PHASE_DISABLED and _failsafe(x) for x in up)
     assert all(x.brake_engaged for x in up)                  # the drive's watchdog closed it

@@ -143,8 +143,9 @@ def test_lockstep_is_bit_identical_on_two_runs(procs, ros_node, namespace):
 def test_effort_watchdog_zero_torque_and_brake(procs, ros_node, namespace):
     from dsdm_sim_node.sim_params import load_defaults
     pp, _, sp = load_defaults()
+    sp = sp.replace(effort_timeout=0.02)      # short, to trip well within the 300 steps
     rec, log = _run_lockstep(procs, ros_node, namespace, 300,
-                             ['sim.lockstep_timeout:=0.005'],
+                             ['sim.lockstep_timeout:=0.005', 'sim.effort_timeout:=0.02'],
                              ['--tau1', '0.01', '--answer-count', '100'])
     msgs = rec.messages()
     assert [m.feedback_sequence for m in msgs] == list(range(301))

@@ -3,9 +3,10 @@
 #
 # Published by dsdm_sim_node on `dsdm/sim/truth` once per simulation period (1 kHz), right after
 # the feedback of the same sequence. Values are true (not quantised, not filtered), at the end of
-# the period whose effort was applied. Times are simulation time [s] since the start of the run.
+# the period whose effort was applied. Times [s] are on the clock of header.stamp: simulation
+# time since the start of the run in lockstep; the sim node's ROS clock in realtime pacing.
 
-# stamp: simulation time of the state (same as the matching ActuatorFeedback's stamp)
+# stamp: the instant of the state, the same as the matching ActuatorFeedback's stamp
 std_msgs/Header header
 # feedback_sequence: the `sequence` of the ActuatorFeedback published for the same instant
 uint64 feedback_sequence
@@ -36,7 +37,8 @@ float64 contact_torque
 float64 object_position
 float64 object_velocity
 
-# event times located within the period [s sim time]; NaN before the first such event
+# event times located within the period [s, the clock of header.stamp]; NaN before the first
+# such event
 float64 last_contact_time     # onset of the last contact
 float64 last_brake_lock_time  # instant the brake last locked M1
 float64 last_brake_release_time  # instant the brake last opened

@@ -7,6 +7,11 @@ on a grid of `resend_period` and at every segment boundary, up to `lead` seconds
 driver applies a queued command when its clock reaches the stamp, so in lockstep the command
 stream hits the same control steps on every run (deterministic), whatever the DDS latency.
 
+With --start-on-truth (realtime experiments), the schedule's t = 0 is the stamp of the sim's
+first dsdm/sim/truth sample, i.e. sample 0 of the run, instead of the commander's first
+publication: the schedule then meets the plant at the same instants as in lockstep, however long
+the processes took to discover each other. Nothing is published before that sample.
+
 Schedule file (YAML): a list of segments, each applying from its time `t` until the next:
     - {t: 0.0, torque: 0.02, mode: 1, expected_impulse: .nan}   # [s], [N*m], MODE_*, [N*m*s]
 """
@@ -24,8 +29,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time import Time
 
-from dsdm_driver.qos import COMMAND_QOS
-from dsdm_msgs.msg import Command
+from dsdm_driver.qos import COMMAND_QOS, TRUTH_QOS
+from dsdm_msgs.msg import Command, SimTruth
 
 VALID_MODES = (Command.MODE_HIGH_SPEED, Command.MODE_HIGH_FORCE)
 
@@ -87,7 +92,7 @@ class Schedule:
 
 class CommanderNode(Node):
     def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float,
-                 wait_subscribers: int = 1, settle: float = 0.5):
+                 wait_subscribers: int = 1, settle: float = 0.5, start_on_truth: bool = False):
         super().__init__('commander')
         self.wait_subscribers = wait_subscribers
         self.settle_ns = int(settle * 1e9)
@@ -102,6 +107,12 @@ class CommanderNode(Node):
         self.grid = resend_period
         self.duration = duration
         self.pub = self.create_publisher(Command, 'dsdm/command', COMMAND_QOS)
+        self.start_on_truth = start_on_truth and not self.sim_time
+        self.ready_said = False
+        self.truth_sub = None
+        if self.start_on_truth:
+            self.truth_sub = self.create_subscription(SimTruth, 'dsdm/sim/truth',
+                                                      self._on_truth, TRUTH_QOS)
         self.published_until = -1.0   # [s] last stamp published
         self.sent = 0
         self.done = False
@@ -110,7 +121,14 @@ class CommanderNode(Node):
         # what is published is decided on ROS time (sim time with use_sim_time).
         self.timer = self.create_timer(0.005, self._tick, clock=self.steady)
 
+    def _on_truth(self, msg):
+        if self.base != self.base:
+            self.base = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
     def _tick(self):
+        if self.truth_sub is not None and self.base == self.base:
+            self.destroy_subscription(self.truth_sub)    # one sample was all it needed
+            self.truth_sub = None
         if self.pub.get_subscription_count() < self.wait_subscribers:
             return  # not everyone listens yet: publishing would be lost (volatile QoS)
         if self.published_until < 0.0:
@@ -121,6 +139,13 @@ class CommanderNode(Node):
             if self.matched_ns is None:
                 self.matched_ns = t_ns
             if t_ns - self.matched_ns < self.settle_ns:
+                return
+            if self.start_on_truth and self.base != self.base:
+                if not self.ready_said:
+                    # a plain line on stdout, flushed: the experiment runner starts the sim
+                    print('[commander] ready: waiting for the first dsdm/sim/truth sample',
+                          flush=True)
+                    self.ready_said = True
                 return
         now_abs = self.get_clock().now().nanoseconds * 1e-9
         if self.base != self.base:
@@ -174,6 +199,10 @@ def _parser():
                    help='stop after this time of the schedule [s] (0 = never)')
     p.add_argument('--wait-subscribers', type=int, default=1, metavar='N',
                    help='start once dsdm/command has N subscribers (default 1)')
+    p.add_argument('--start-on-truth', action='store_true',
+                   help='wall time only: t = 0 of the schedule is the stamp of the first '
+                        'dsdm/sim/truth sample (the start of a realtime sim run); nothing is '
+                        'published before it')
     p.add_argument('--settle', type=float, default=0.5, metavar='SECONDS',
                    help='then wait this long (steady clock) before the first command, so '
                         'that every subscriber has matched the commander too: what a '
@@ -203,7 +232,7 @@ def main(argv=None):
         return 2
     rclpy.init(args=argv)
     node = CommanderNode(schedule, args.lead, args.resend_period, args.duration,
-                         max(1, args.wait_subscribers), args.settle)
+                         max(1, args.wait_subscribers), args.settle, args.start_on_truth)
     try:
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.1)

@@ -1,6 +1,6 @@
 """`make demo`: the seed's experiments in simulation, each as real processes, with a report.
 
-    python -m dsdm_sim_node.demo [--realtime] [--out runs] [--only NAME ...]
+    python -m dsdm_sim_node.demo [--realtime] [--out runs] [--only NAME|PATH ...]
 
 Runs, one bag per scenario under runs/<scenario>/ (see experiment.py for the processes):
   1. stiff_object          constant tau_d in HS from rest, contact with a stiff heavy object,
@@ -11,7 +11,11 @@ Runs, one bag per scenario under runs/<scenario>/ (see experiment.py for the pro
                            and on (two bags: prep_off/, prep_on/)
   5. spec_table            the seed's Table measured on the simulated plant
 and prints one table per scenario with the seed's or the authors' hardware figure alongside.
-Exit status 0 when every run worked (whatever its figures), 1 otherwise.
+`--only` picks some of them; any other scenario (a name of config/scenarios or a file's path)
+runs as one more experiment with the same table. Exit status 0 when every run did what its
+scenario is for (it ran to its end, no driver fault, no drive watchdog trip, the down-shift it
+asks for completed: experiment.completion_problems), whatever its figures; 1 otherwise, with the
+reason printed; 2 for an unknown scenario.
 """
 from __future__ import annotations
 
@@ -86,15 +90,26 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='make demo', description=__doc__.split('\n\n')[0])
     ap.add_argument('--realtime', action='store_true', help='1 kHz wall clock, not lockstep')
     ap.add_argument('--out', default='runs', help='output directory (default runs/)')
-    ap.add_argument('--only', nargs='*', default=None, help='run only these scenarios')
+    ap.add_argument('--only', nargs='*', default=None, metavar='NAME',
+                    help='run only these (stiff_object, fixed_ground, compliant_object, '
+                         'constant_speed_shift, spec_table); any other scenario name or path '
+                         'runs as an extra experiment')
     args = ap.parse_args(argv)
     from .sim_params import load_defaults
 
-    from .scenario import load_scenario
+    from .scenario import ScenarioError, load_scenario
     from .spec_table import format_table, measure_spec_table
 
     plant, _, _ = load_defaults()
     want = (lambda n: args.only is None or n in args.only)
+    known = [n for n, _, _ in CONTACT_SCENARIOS] + ['constant_speed_shift', 'spec_table']
+    extra = []
+    for name in [n for n in (args.only or []) if n not in known]:
+        try:
+            extra.append(load_scenario(name))
+        except ScenarioError as e:
+            print(f'demo: {e} (known: {", ".join(known)}, or a scenario file)', file=sys.stderr)
+            return 2
     t0 = time.monotonic()
     print(f'DSDM demo: the seed\'s experiments in simulation '
           f'({"1 kHz wall clock" if args.realtime else "lockstep"}), output in {args.out}/')
@@ -107,6 +122,13 @@ def main(argv=None) -> int:
         expected = expected_contact_torque(load_scenario(name), plant.r2)
         print(f'     done in {res.wall_time:.1f} s' + ('' if res.ok else f': {res.error}'))
         tables.append(contact_table(name, res, seed_text, expected))
+    for scenario in extra:
+        res = run_experiment(scenario.path or scenario.name,
+                             os.path.join(args.out, scenario.name), realtime=args.realtime)
+        ok &= res.ok
+        print(f'     done in {res.wall_time:.1f} s' + ('' if res.ok else f': {res.error}'))
+        tables.append(contact_table(scenario.name, res, scenario.description,
+                                    expected_contact_torque(scenario, plant.r2)))
     if want('constant_speed_shift'):
         rows = []
         for tag, prep in (('prep_off', False), ('prep_on', True)):

@@ -8,7 +8,9 @@ node), the high-level commander (playing the scenario's `command:` section) and 
 pacing "feedback", commander on sim time) or at 1 kHz wall clock with --realtime. Start-up is
 ordered so that the run is deterministic and the bag complete: the commander waits for the driver
 and the recorder to subscribe, the sim waits for the driver and the recorder on its topics, and
-the lockstep only starts then. The sim ends the run after the scenario's duration; the others are
+the lockstep only starts then. In realtime, the sim's sample 0 also waits for the driver's
+first (fail-safe) effort, and the commander's schedule starts at that sample (--start-on-truth),
+so the run does not depend on how long discovery took. The sim ends the run after the scenario's duration; the others are
 stopped with SIGINT (the recorder finalises its bag), and `report` writes the shift table,
 summary.json and plots next to the bag:
 
@@ -204,7 +206,11 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         driver = group.start('driver', drv_args)
         cmd_args = [_exe('dsdm_sim_node', 'commander'), '--schedule', sched_file,
                     '--duration', f'{duration:.6f}', '--wait-subscribers', '2']
-        if not realtime:
+        if realtime:
+            # wall time: the schedule starts with the sim's sample 0, not when the commander
+            # is up (discovery takes seconds here, and differently each run)
+            cmd_args += ['--start-on-truth']
+        else:
             # lockstep runs ~3x faster than wall time: 1 s sim of lead (~0.3 s wall) keeps every
             # command ahead of the clock even when the commander is descheduled for a while
             cmd_args += ['--lead', f'{LOCKSTEP_COMMAND_LEAD_S:g}']
@@ -215,11 +221,18 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         # The commander publishes its first commands (stamped from t = 0, ahead of the clock)
         # once the driver and the recorder listen; only then may the sim start, so the same
         # commands meet the same control steps in every run.
+        ready = b'ready: waiting for the first' if realtime else b'commanding from'
         _wait_alive(group, (record, driver, commander),
-                    lambda: b'commanding from' in open(commander.log, 'rb').read(), 60.0,
+                    lambda: ready in open(commander.log, 'rb').read(), 60.0,
                     'the commander to reach the driver and the recorder')
+        # Realtime: the recorder and the commander read the truth (the commander's t = 0),
+        # and sample 0 waits until the driver's efforts arrive: discovery is then done both
+        # ways, and no process joins during the run (each join stalls every DDS publish here
+        # by ~0.3-0.5 s: README, "Timeouts").
         sim_args = [_exe('dsdm_sim_node', 'node'), '--duration', f'{duration:.6f}',
-                    '--wait-for', 'dsdm/hw/feedback=2', '--wait-for', 'dsdm/sim/truth=1',
+                    '--wait-for', 'dsdm/hw/feedback=2',
+                    '--wait-for', f'dsdm/sim/truth={2 if realtime else 1}',
+                    *(['--wait-for-effort'] if realtime else []),
                     '--wait-for', 'dsdm/hw/effort=2', '--wait-for', 'dsdm/state=1',
                     '--wait-for', 'dsdm/command=2',
                     # the driver and the commander follow /clock (lockstep): both must hear it
@@ -232,7 +245,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         # The sim ends the run; the others must stay up until then.
         limit = 60.0 + duration * (3.0 if realtime else 30.0)
         deadline = time.monotonic() + limit
-        while sim.popen.poll() is None:
+        while sim.popen.poll() is None and not (realtime and _sim_done(sim.log)):
             for p in (record, driver, commander):
                 if p.popen.poll() is not None and not (p is commander and p.popen.returncode == 0):
                     raise ExperimentError(f'{p.name} exited ({p.popen.returncode}) during the '
@@ -240,14 +253,23 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
             if time.monotonic() > deadline:
                 raise ExperimentError(f'the run did not finish within {limit:.0f} s')
             time.sleep(0.05)
+        # The driver next, at once (in realtime as soon as the sim says it is done; it then
+        # flushes its publishers and exits): the driver's feedback watchdog would latch a FAULT
+        # feedback_timeout after the sim's last sample, which is the end of the run, not a
+        # fault of it. It has answered that sample already.
+        group.stop(driver)
+        try:
+            sim.popen.wait(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            raise ExperimentError(f'the sim did not exit after its run:\n{group.tail(sim)}') \
+                from None
         if sim.popen.returncode != 0:
             raise ExperimentError(f'sim exited with {sim.popen.returncode}:\n{group.tail(sim)}')
         time.sleep(0.3)  # let the last messages reach the recorder
-        rc = group.stop(record)     # first: the bag ends with the run, not with the shutdown
+        rc = group.stop(record)     # the bag ends with the run, not with the shutdown
         if rc != 0:
             raise ExperimentError(f'recorder exited with {rc}:\n{group.tail(record)}')
-        for p in (commander, driver):
-            group.stop(p)
+        group.stop(commander)
     except ExperimentError as e:
         res.error = str(e)
         return res
@@ -260,12 +282,67 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         except Exception as e:  # noqa: BLE001 - any report failure is this run's failure
             res.error = f'report failed: {type(e).__name__}: {e}'
             return res
-    res.ok = True
+        problems = completion_problems(scenario, overrides, res.summary,
+                                       _watchdog_trips(sim.log))
+        res.error = '; '.join(problems)
+    res.ok = not res.error
     with open(os.path.join(out_dir, 'experiment.json'), 'w') as f:
         json.dump({'scenario': res.scenario, 'bag': bag, 'wall_time': res.wall_time,
-                   'realtime': realtime, 'driver_overrides': overrides,
-                   'figures': json_ready(res.figures)}, f, indent=2)
+                   'realtime': realtime, 'driver_overrides': overrides, 'ok': res.ok,
+                   'error': res.error, 'figures': json_ready(res.figures)}, f, indent=2)
     return res
+
+
+def expects_downshift(scenario, overrides: dict) -> bool:
+    """The scenario asks for a down-shift: a HIGH_FORCE command in its schedule, or a contact
+    (an environment that touches the output) with the contact-triggered down-shift on."""
+    cmd = scenario.command
+    if cmd.get('mode') == 'high_force' or any(c.get('mode') == 'high_force'
+                                              for c in cmd.get('changes', []) or []):
+        return True
+    auto = overrides.get('auto_downshift_on_contact',
+                         overrides.get('driver.auto_downshift_on_contact'))
+    if auto is None:
+        from .sim_params import load_defaults
+        auto = load_defaults()[1].auto_downshift_on_contact
+    return bool(auto) and scenario.environment.get('type') not in ('free', 'external_torque')
+
+
+def completion_problems(scenario, overrides: dict, summary: dict, watchdog_trips: int) -> list:
+    """Why a run that ran to its end did not do what its scenario is for (empty: it did): a
+    driver fault or a drive watchdog trip where the scenario injects none, a down-shift asked
+    for and not completed."""
+    problems = []
+    if not scenario.faults:
+        for text in (summary.get('driver') or {}).get('faults', []):
+            problems.append(f'the driver faulted: {text}')
+        if watchdog_trips > 0:
+            problems.append(f"the drive's effort watchdog tripped {watchdog_trips} time(s) "
+                            '(no effort within sim.effort_timeout)')
+    if expects_downshift(scenario, overrides) and \
+            not (summary.get('summary') or {}).get('downshifts_engaged'):
+        problems.append('no completed down-shift, although the scenario asks for one')
+    return problems
+
+
+def _sim_done(sim_log: str) -> bool:
+    """The sim has logged the end of its run ('done: N steps ...')."""
+    try:
+        with open(sim_log, 'rb') as f:
+            return b']: done: ' in f.read()
+    except OSError:
+        return False
+
+
+def _watchdog_trips(sim_log: str) -> int:
+    """The watchdog trips of the sim's summary line ('watchdog trips N'); -1 if absent."""
+    import re
+    try:
+        with open(sim_log, 'rb') as f:
+            m = re.findall(rb'watchdog trips (\d+)', f.read())
+    except OSError:
+        return -1
+    return int(m[-1]) if m else -1
 
 
 def _report(bag: str, out_dir: str, ns: str):

@@ -189,10 +189,14 @@ class SimCore:
     def truth_values(self):
         p = self.plant
         obj_q, obj_v = p.env.object_state()
+        # the event instants on the stamps' clock (realtime: the node's clock; lockstep: sim
+        # time, offset 0), so a bag's stamps and events compare
+        off = self.stamp_offset_ns * 1e-9
         return (self.seq, p.q_o, p.w_o, p.w1, p.w2, p.tau1_applied, p.tau2_applied,
                 p.brake_request, p.brake_engaged, p.brake_slipping, p.env.contact,
-                p.contact_torque, obj_q, obj_v, p.last_contact_time, p.last_brake_lock_time,
-                p.last_brake_release_time, self.watchdog_tripped, self.watchdog_trips,
+                p.contact_torque, obj_q, obj_v, p.last_contact_time + off,
+                p.last_brake_lock_time + off, p.last_brake_release_time + off,
+                self.watchdog_tripped, self.watchdog_trips,
                 self.bad_efforts, p.saturated_inputs, self.late_efforts, p.kinetic_energy())
 
     def truth(self) -> bytes:

@@ -53,7 +53,8 @@ SECTIONS = SP.SECTIONS
 WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before sample 0
 
 USAGE = """\
-usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--help] [--ros-args ...]
+usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--wait-for-effort]
+            [--help] [--ros-args ...]
 
 The simulated DSDM actuator (hybrid plant, brake, motors, encoders, environment) behind the
 hardware topics dsdm/hw/effort -> dsdm/hw/feedback, plus dsdm/sim/truth and /clock (lockstep).
@@ -65,6 +66,11 @@ options:
                   before the first sample, wait until TOPIC (relative names resolve in the
                   node's namespace) has N subscribers, e.g. dsdm/hw/feedback=2 for a driver and
                   a recorder (repeatable; 60 s at most, then exit 2)
+  --wait-for-effort
+                  realtime: also wait until a driver's effort has arrived (a realtime driver
+                  publishes fail-safe efforts before it hears a drive), so that discovery is
+                  done both ways before sample 0 and nothing of the run is lost to it (60 s at
+                  most, then exit 2)
   -h, --help      show this help and exit
 
 ROS parameters (--ros-args -p NAME:=VALUE, or --params-file FILE):
@@ -88,6 +94,7 @@ def _parse(argv):
     ap.add_argument('--max-steps', type=int, default=0)
     ap.add_argument('--duration', type=float, default=0.0)
     ap.add_argument('--wait-for', action='append', default=[])
+    ap.add_argument('--wait-for-effort', action='store_true')
     ns, rest = ap.parse_known_args(args)
     return ns, rest
 
@@ -100,10 +107,12 @@ class _Fail(Exception):
 class SimNode(Node):
     """The sim node; `run_loop()` is the 1 kHz loop (call it in its own thread)."""
 
-    def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=(), **node_kwargs):
+    def __init__(self, max_steps: int = 0, duration: float = 0.0, wait_for=(),
+                 wait_for_effort: bool = False, **node_kwargs):
         super().__init__('dsdm_sim', **node_kwargs)
         self.waiting_for_driver = False    # lockstep: polling for a feedback subscriber
         self.wait_wants = list(wait_for)
+        self.wait_effort = wait_for_effort
         self.error_text = ''
         try:
             pf = self.declare_parameter('params_file', P.default_parameter_file()).value
@@ -196,6 +205,24 @@ class SimNode(Node):
             self.stop.wait(0.01)
         return False
 
+    def wait_for_first_effort(self, timeout=60.0) -> bool:
+        """Block until an effort arrives (taken and dropped: sample 0 has not been sent, so it
+        answers nothing); then settle as wait_for_subscribers does. False on timeout or stop."""
+        deadline = time.monotonic() + timeout
+        while not self.stop.is_set():
+            if take(self.sub_effort) is not None:
+                while take(self.sub_effort) is not None:
+                    pass
+                self.stop.wait(WAIT_FOR_SETTLE_S)
+                return True
+            rem = deadline - time.monotonic()
+            if rem <= 0.0:
+                self.error_text = ('timed out waiting for an effort on dsdm/hw/effort: is a '
+                                   'realtime driver running in this namespace?')
+                return False
+            self.waiter.wait(int(min(rem, 0.1) * 1e9))
+        return False
+
     def _on_params(self, values):
         self.values = values
         self.core.effort_timeout = values['sim.effort_timeout']
@@ -256,6 +283,9 @@ class SimNode(Node):
     def run_loop(self):
         try:
             if self.wait_wants and not self.wait_for_subscribers(self.wait_wants):
+                return
+            if self.wait_effort and self.sp.pacing == 'realtime' and \
+                    not self.wait_for_first_effort():
                 return
             if self.sp.pacing == 'lockstep':
                 self._lockstep()
@@ -328,7 +358,14 @@ class SimNode(Node):
             self._publish_sample()
 
     def _realtime(self):
+        from dsdm_driver import rt
         from dsdm_driver.pacing import DeadlineLoop
+        rt.freeze_heap()
+        problems = rt.apply_to_this_thread(self.sp.rt_priority, set(), False)
+        if not problems:     # the threads the loop depends on (rt.raise_process_threads)
+            problems = rt.raise_process_threads(self.sp.rt_priority, set())[1]
+        if problems:
+            self.get_logger().warning('real-time scheduling: ' + '; '.join(problems))
         core = self.core
         core.stamp_offset_ns = self.get_clock().now().nanoseconds
         loop = DeadlineLoop(self.sp.rate)
@@ -379,7 +416,8 @@ def main(argv=None):
     rc = 0
     try:
         try:
-            node = SimNode(max_steps=opts.max_steps, duration=opts.duration, wait_for=wants)
+            node = SimNode(max_steps=opts.max_steps, duration=opts.duration, wait_for=wants,
+                           wait_for_effort=opts.wait_for_effort)
         except _Fail as e:
             print(f'dsdm_sim_node: error: {e}', file=sys.stderr)
             return 2

@@ -47,6 +47,7 @@ class Probe:
         self.types = {}
         self.subs = {}
         self.raw = {}
+        self.stamps = {}                 # name -> [(source, received) timestamp [ns, system]]
         for name, (msg_type, topic, qos) in topics.items():
             deep = QoSProfile(history=qos.history, depth=max(qos.depth, 1000),
                               reliability=qos.reliability, durability=qos.durability)
@@ -54,6 +55,7 @@ class Probe:
                                                             deep, callback_group=group, raw=True)
             self.types[name] = msg_type
             self.raw[name] = []
+            self.stamps[name] = []
         self._guard = self.node.create_guard_condition(lambda: None, callback_group=group)
         self._waiter = Waiter(self.node.context, list(self.subs.values()), self._guard)
         self.clock_topic = clock_topic
@@ -143,6 +145,8 @@ class Probe:
                 buf.clear()
                 if take_all(sub, buf):
                     self.raw[name].extend((now, b) for b, _info in buf)
+                    self.stamps[name].extend((i['source_timestamp'], i['received_timestamp'])
+                                             for _b, i in buf)
                     if sub is clock_sub:
                         self.sim_now = stamp_of_raw(buf[-1][0])
             try:

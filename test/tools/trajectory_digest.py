@@ -145,15 +145,18 @@ def cases():
     out['fault/brake_slip_ground'] = dict(
         scenario='fixed_ground', seconds=0.5, schedule=lambda t: (0.02, HS, NAN),
         faults=[Fault('brake_slip', 0.2, holding_torque=0.2)], clear_at=[0.4])
+    # the watchdog cases at short timeouts (10 ms feedback, 20 ms effort: the defaults these
+    # digests were written with), so that each gap trips within the half-second run
+    short = dict(drv=dict(feedback_timeout=0.010), sim=dict(effort_timeout=0.020))
     out['driver_dead'] = dict(scenario='constant_speed_shift', seconds=0.5, schedule=css,
-                              mute=(0.2, 0.23), clear_at=[0.4])
+                              mute=(0.2, 0.23), clear_at=[0.4], **short)
     out['feedback_lost_realtime'] = dict(scenario='constant_speed_shift', seconds=0.5,
                                          schedule=css, mute=(0.2, 0.215), pacing='realtime',
-                                         clear_at=[0.4])
+                                         clear_at=[0.4], **short)
     out['efforts_lost'] = dict(scenario='constant_speed_shift', seconds=0.5, schedule=css,
-                               efforts_lost=(0.2, 0.25), clear_at=[0.4])
+                               efforts_lost=(0.2, 0.25), clear_at=[0.4], **short)
     out['driver_restart'] = dict(scenario='constant_speed_shift', seconds=0.5, schedule=css,
-                                 restart_driver=(0.2, 0.25, 0.3))
+                                 restart_driver=(0.2, 0.25, 0.3), **short)
     out['sync_timeout/stay'] = dict(
         scenario='free_motion', seconds=0.8, schedule=lambda t: (0.05 if t < 0.3 else 0.02,
                                                                  HS if t < 0.3 else HF, NAN),

@@ -208,8 +208,9 @@ def write_report(bag_path: str, out_dir: str | None = None, namespace: str | Non
         json.dump(result, f, indent=2)
     written.append('summary.json')
     res_nan = from_json(result)
+    run = run_name(bag.path)
     _plot(state, truth, res_nan, os.path.join(out_dir, 'overview.png'),
-          title=f'{os.path.basename(bag.path.rstrip("/"))}: {found["state"]}')
+          title=f'{run}: {found["state"]}')
     written.append('overview.png')
     for ev in res_nan['downshifts'][:max_shift_plots]:
         start = ev['contact_time'] if math.isfinite(ev['contact_time']) else ev['request_time']
@@ -217,9 +218,16 @@ def write_report(bag_path: str, out_dir: str | None = None, namespace: str | Non
         window = (start - 0.05, end + 0.1)
         name = f'shift_{ev["index"]}.png'
         _plot(state, truth, res_nan, os.path.join(out_dir, name), window=window,
-              title=f'down-shift {ev["index"]} ({ev["trigger"]}, {ev["outcome"]})')
+              title=f'{run}: down-shift {ev["index"]} ({ev["trigger"]}, {ev["outcome"]})')
         written.append(name)
     return result, [os.path.join(out_dir, w) for w in written]
+
+
+def run_name(bag_path: str) -> str:
+    """The bag's directory with its parent ('prep_on/bag'): runs of one scenario keep their
+    bags under the same name, their plots must still say which run they show."""
+    path = os.path.abspath(bag_path.rstrip('/'))
+    return os.path.join(os.path.basename(os.path.dirname(path)), os.path.basename(path))
 
 
 def parse_args(argv):
