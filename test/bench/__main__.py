@@ -8,14 +8,18 @@ and jittery: absolute numbers are noise, ratios are the result):
   1. baseline: a bare rclpy ping-pong between two processes (std_msgs/UInt64, executor)
   2. driver at 1 kHz real time against the realtime sim for 30 s, with a C clock_nanosleep
      loop run concurrently: mean rate, period p50/p99/p99.9/max, fraction > 1.1 ms (ratio to C),
-     CPU per cycle of the driver and of the sim, command -> effort latency (vs ping-pong RTT)
-     2b. the rclpy I/O floor: the driver's DDS traffic (take feedback, publish effort and
+     CPU per cycle of the driver and of the sim, command -> effort latency (vs ping-pong RTT),
+     the phase lock (cycles without exactly one fresh feedback sample; feedback -> effort
+     latency vs a waitset ping-pong RTT of the same run); at the default SCHED_FIFO priority
+     (driver.rt_priority, sim.rt_priority)
+     2b. the same with the normal scheduler (rt_priority 0 for both)
+     2c. the rclpy I/O floor: the driver's DDS traffic (take feedback, publish effort and
      state) at 1 kHz with no control, the baseline of the driver's CPU per cycle
   3. lockstep throughput of sim + driver (sim steps per second) vs the ping-pong rate
   4. recorder throughput and CPU at 3 x 1 kHz topics vs a take-only process
   5. scaling: 1, 2 and 4 namespaced realtime actuator pairs at once (CPU per actuator, rates)
   6. feedback watchdog: the realtime sim SIGKILLed repeatedly (watchdog.py): fail-safe effort
-     after the last feedback, vs feedback_timeout + 5 ms
+     after the last feedback, vs feedback_timeout + 5 ms (the parameter file's default)
   7. the CDR codec of the 1 kHz messages (cdr.py) vs filling a generated message and
      rclpy.serialization, per message
 Prints a table (figure, value, baseline, ratio, goal) and writes runs/bench/results.json.
@@ -175,11 +179,6 @@ def scaling(pairs: int, duration: float, logdir: str) -> dict:
             'driver_rates_hz': rates}
 
 
-# [s] the watchdog bench's driver.feedback_timeout: the default 10 ms trips spuriously on the
-# shared VMs here (host stalls of 10-90 ms, see the C loop's max period); 30 ms as in the tests
-WATCHDOG_TIMEOUT_S = 0.03
-
-
 def _f(x, fmt='{:.1f}'):
     return fmt.format(x) if isinstance(x, (int, float)) and math.isfinite(x) else '-'
 
@@ -202,7 +201,11 @@ def main(argv=None) -> int:
     step('2/7 driver at 1 kHz real time against the sim, C clock_nanosleep loop alongside '
          f'({10 if q else 30} s)')
     res['driver'] = driver_bench.run_benchmark(duration=10.0 if q else 30.0, log_dir=logdir)
-    step('2b/7 rclpy I/O floor: the driver\'s DDS traffic without the driver '
+    step('2b/7 the same with the normal scheduler (rt_priority 0 for driver and sim, '
+         f'{10 if q else 30} s)')
+    res['driver_no_rt'] = driver_bench.run_benchmark(duration=10.0 if q else 30.0,
+                                                     log_dir=logdir, rt_priority=0)
+    step('2c/7 rclpy I/O floor: the driver\'s DDS traffic without the driver '
          f'({5 if q else 10} s)')
     res['io_floor'] = io_floor(5.0 if q else 10.0, logdir)
     step('3/7 lockstep sim + driver')
@@ -214,14 +217,23 @@ def main(argv=None) -> int:
         step(f'5/7 scaling: {n} actuator pair(s) at 1 kHz ({5 if q else 10} s)')
         res['scaling'].append(scaling(n, 5.0 if q else 10.0, logdir))
     kills = 3 if q else 10
-    step(f'6/7 feedback watchdog: the realtime sim killed {kills} times '
-         f'(feedback_timeout {WATCHDOG_TIMEOUT_S * 1e3:.0f} ms)')
-    res['watchdog'] = run_watchdog(kills, WATCHDOG_TIMEOUT_S, logdir, verbose=False)
+    step(f'6/7 feedback watchdog: the realtime sim killed {kills} times (the default '
+         'feedback_timeout)')
+    try:
+        res['watchdog'] = run_watchdog(kills, None, logdir, verbose=False)
+    except RuntimeError as e:       # no kill measured: reported in the table, goal not met
+        step(f'6/7 feedback watchdog FAILED: {e} (logs: {logdir})')
+        nan = math.nan
+        res['watchdog'] = {'error': str(e), 'kills': 0, 'within_goal': 0,
+                           'feedback_timeout_s': nan, 'reaction_p50_s': nan,
+                           'reaction_max_s': nan, 'silence_p50_s': nan, 'silence_max_s': nan,
+                           'spurious_faults_before_kill': nan}
     step('7/7 the CDR codec vs rclpy.serialization, per message')
     res['cdr'] = run_cdr_bench(5000 if q else 20000)
     res['wall_time_s'] = time.monotonic() - t_start
 
     d, pp, ls, rec = res['driver'], res['pingpong'], res['lockstep'], res['recorder']
+    nrt = res['driver_no_rt']
     lat_ratio = d['command_to_effort_latency_p50_ms'] / (1e3 * pp['p50'])
     ls_ratio = ls['rate'] / pp['rate']
     res['ratios'] = {'late_fraction_vs_c': d['late_fraction_ratio_vs_baseline'],
@@ -236,7 +248,9 @@ def main(argv=None) -> int:
         'lockstep >= 70 % of ping-pong': ls_ratio >= 0.70,
         'recorder loses nothing': rec['recorder'].get('recorded') == rec['recorder']['sent'],
         'watchdog fail-safe <= feedback_timeout + 5 ms (median)':
-        res['watchdog']['reaction_p50_s'] <= WATCHDOG_TIMEOUT_S + 0.005,
+        res['watchdog']['reaction_p50_s'] <= res['watchdog']['feedback_timeout_s'] + 0.005,
+        'cycles without exactly one fresh sample <= 0.5 %':
+        d['cycles_not_one_sample_pct'] <= 0.5,
     }
     res['goals_met'] = goals
     rows = [
@@ -264,6 +278,23 @@ def main(argv=None) -> int:
          f"{_f(d['command_to_effort_latency_p99_ms'], '{:.2f}')}",
          f"ping-pong RTT {_f(1e3 * pp['p50'], '{:.2f}')} / {_f(1e3 * pp['p99'], '{:.2f}')}",
          f"{_f(lat_ratio, '{:.2f}')}x (p50)", ''),
+        ('cycles without exactly one fresh sample [%]',
+         _f(d['cycles_not_one_sample_pct'], '{:.2f}'),
+         f"normal scheduler {_f(nrt['cycles_not_one_sample_pct'], '{:.2f}')}", '', '<= 0.5 %'),
+        ('feedback -> effort latency p50 / p99 / max [ms]',
+         '/'.join(_f(d[k], '{:.2f}') for k in ('feedback_to_effort_latency_p50_ms',
+                                               'feedback_to_effort_latency_p99_ms',
+                                               'feedback_to_effort_latency_max_ms')),
+         f"waitset RTT {_f(d['pingpong_waitset_rtt_p50_ms'], '{:.2f}')} / "
+         f"{_f(d['pingpong_waitset_rtt_p99_ms'], '{:.2f}')}",
+         f"{_f(d['feedback_to_effort_latency_p50_ms'] / d['pingpong_waitset_rtt_p50_ms'], '{:.2f}')}x"
+         ' (p50)', ''),
+        ('  control thread scheduling', str(d['scheduling']), str(nrt['scheduling']), '', ''),
+        ('  normal scheduler: period max [ms], latency p99 / max [ms]',
+         f"{_f(nrt['driver_period_max_ms'], '{:.2f}')}, "
+         f"{_f(nrt['feedback_to_effort_latency_p99_ms'], '{:.2f}')} / "
+         f"{_f(nrt['feedback_to_effort_latency_max_ms'], '{:.2f}')}",
+         f"C max {_f(nrt['baseline_period_max_ms'], '{:.2f}')}", '', ''),
         ('lockstep sim + driver [steps/s]', _f(ls['rate'], '{:.0f}'),
          f"ping-pong {_f(pp['rate'], '{:.0f}')} RT/s", f"{_f(100 * ls_ratio, '{:.0f}')} %",
          '>= 70 %'),
@@ -283,6 +314,8 @@ def main(argv=None) -> int:
                  f"{_f(1e3 * wd['reaction_p50_s'])} / {_f(1e3 * wd['reaction_max_s'])}",
                  f"feedback_timeout {_f(1e3 * wd['feedback_timeout_s'], '{:.0f}')}",
                  f"{wd['within_goal']}/{wd['kills']} within", '+5 ms'))
+    if wd.get('error'):
+        rows.append(('  watchdog bench failed', wd['error'][:70], '', '', ''))
     rows.append(('  driver-measured silence p50 / max [ms]; spurious trips',
                  f"{_f(1e3 * wd['silence_p50_s'])} / {_f(1e3 * wd['silence_max_s'])}; "
                  f"{wd['spurious_faults_before_kill']}", '', '', ''))

@@ -90,12 +90,60 @@ def _pct(v, q):
     return v[min(len(v) - 1, max(0, int(math.ceil(q * len(v))) - 1))]
 
 
+def _fresh_samples(states) -> dict:
+    """Cycles by the fresh feedback samples they consumed, from consecutive States'
+    feedback_sequence (every cycle publishes one State): 0 = a sample used again (or none),
+    1 = exactly one, >= 2 = samples skipped. Independent of the driver's own count."""
+    seqs = [m.feedback_sequence for m in states]
+    d = [b - a for a, b in zip(seqs, seqs[1:])]
+    n = max(1, len(d))
+    none, several = sum(1 for x in d if x == 0), sum(1 for x in d if x >= 2)
+    return {'cycles_counted': len(d), 'cycles_without_fresh_sample': none,
+            'cycles_with_several_samples': several,
+            'samples_skipped': sum(x - 1 for x in d if x >= 2),
+            'cycles_not_one_sample_pct': 100.0 * (none + several) / n}
+
+
+def _feedback_to_effort(probe, lo_ns: float, hi_ns: float) -> list:
+    """[s] per feedback sample k received by the probe in [lo_ns, hi_ns] (monotonic): from the
+    drive's publication of k (its DDS source timestamp) to the probe's reception of the first
+    effort answering k (feedback_sequence k), both on the system clock. The probe receives
+    both like the drive and the driver do, so this is the drive's sample -> answer time."""
+    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback
+    from rclpy.serialization import deserialize_message
+    sent = {}
+    for (r, b), (src, _rcv) in zip(list(probe.raw['feedback']), list(probe.stamps['feedback'])):
+        if lo_ns <= r <= hi_ns:
+            sent.setdefault(deserialize_message(b, ActuatorFeedback).sequence, src)
+    out = []
+    for (_r, b), (_src, rcv) in zip(list(probe.raw['effort']), list(probe.stamps['effort'])):
+        k = deserialize_message(b, ActuatorEffort).feedback_sequence
+        src = sent.pop(k, None)
+        if src is not None:
+            out.append((rcv - src) * 1e-9)
+    return out
+
+
+def _scheduling(log_dir: str) -> str:
+    """What the driver says of its real-time scheduling (a warning when not permitted)."""
+    try:
+        text = open(os.path.join(log_dir, 'driver.log'), errors='replace').read()
+    except OSError:
+        return '?'
+    for line in text.splitlines():
+        if 'real-time scheduling' in line:
+            return line.split('real-time scheduling: ', 1)[-1][:200]
+    return 'applied as configured'
+
+
 def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str | None = None,
-                  log_dir: str | None = None) -> dict:
-    """Run the benchmark (see module doc); returns the figures as a dict."""
+                  log_dir: str | None = None, rt_priority: int | None = None) -> dict:
+    """Run the benchmark (see module doc); returns the figures as a dict. rt_priority: the
+    driver's and the sim's SCHED_FIFO priority (None: the parameter file's, 0: none)."""
     import rclpy
     from dsdm_driver.qos import HW_QOS, STATE_QOS
-    from dsdm_msgs.msg import ActuatorEffort, State
+    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
+    from .pingpong import run_pingpong
 
     ns = namespace or f'/bench{os.getpid()}'
     tmp = tempfile.mkdtemp(prefix='dsdm_bench_')
@@ -107,8 +155,15 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
     probe = None
     try:
         baseline_exe = _compile_baseline(tmp)
+        # the baseline of the feedback -> effort latency: a round trip between two processes
+        # that read the way the driver and the sim do (wait set, raw), in the same run
+        rtt = run_pingpong('waitset', 2000, 200)
         probe = Probe(ns, {'effort': (ActuatorEffort, 'dsdm/hw/effort', HW_QOS),
+                           'feedback': (ActuatorFeedback, 'dsdm/hw/feedback', HW_QOS),
                            'state': (State, 'dsdm/state', STATE_QOS)}, clock_topic='state')
+        rt_args = ([] if rt_priority is None else
+                   [['-p', f'driver.rt_priority:={rt_priority}'],
+                    ['-p', f'sim.rt_priority:={rt_priority}']])
 
         def start(args, name):
             p = P.start(args, os.path.join(log_dir, f'{name}.log'))
@@ -117,17 +172,12 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
 
         sim = start([P.executable('dsdm_sim_node', 'node'), '--ros-args', '-r', f'__ns:={ns}',
                      '-p', 'sim.pacing:=realtime', '-p', f'sim.rate:={rate}',
-                     # long drive watchdog: no trip while the driver starts up (the sim node
-                     # dies when a start-up trip recovers, as of this writing)
-                     '-p', 'sim.effort_timeout:=10.0'], 'sim')
+                     *(rt_args[1] if rt_args else [])], 'sim')
+        # the default timeouts: a spurious fault shows in driver_faults
         drv = start([P.executable('dsdm_driver', 'node'), '--ros-args', '-r', f'__ns:={ns}',
                      '-p', 'driver.pacing:=realtime', '-p', f'driver.control_rate:={rate}',
                      '-p', 'driver.auto_downshift_on_contact:=false',
-                     # the benchmark measures the loop; the realtime sim stalls for tens of ms
-                     # when it first builds a plant configuration, which the default 10 ms
-                     # watchdog would (rightly) call missing feedback
-                     '-p', 'driver.feedback_timeout:=1.0',
-                     '-p', 'driver.feedback_wall_timeout:=1.0'], 'driver')
+                     *(rt_args[0] if rt_args else [])], 'driver')
         deadline = time.monotonic() + 60.0
         while probe.cmd_pub.get_subscription_count() == 0 or probe.count('state') == 0:
             if time.monotonic() > deadline:
@@ -179,6 +229,8 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
                 t_eff = e.header.stamp.sec + e.header.stamp.nanosec * 1e-9
                 lat.append(t_eff - sent[key])
         lat = [x for x in lat if x > -0.001]
+        fresh = _fresh_samples(window)
+        fb_lat = _feedback_to_effort(probe, m0 * 1e9, m1 * 1e9)
         result = {
             'driver_faults': sorted({m.fault for m in window if m.fault}),
             'duration_s': wall,
@@ -207,6 +259,14 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             'command_to_effort_latency_p50_ms': 1e3 * _pct(lat, 0.5),
             'command_to_effort_latency_p99_ms': 1e3 * _pct(lat, 0.99),
             'latency_samples': len(lat),
+            **fresh,
+            'feedback_to_effort_latency_p50_ms': 1e3 * _pct(fb_lat, 0.5),
+            'feedback_to_effort_latency_p99_ms': 1e3 * _pct(fb_lat, 0.99),
+            'feedback_to_effort_latency_max_ms': 1e3 * max(fb_lat) if fb_lat else math.nan,
+            'feedback_to_effort_samples': len(fb_lat),
+            'pingpong_waitset_rtt_p50_ms': 1e3 * rtt['p50'],
+            'pingpong_waitset_rtt_p99_ms': 1e3 * rtt['p99'],
+            'scheduling': _scheduling(log_dir),
             'compute_time_p50_us': 1e6 * _pct([m.compute_time for m in window], 0.5),
             'compute_time_p99_us': 1e6 * _pct([m.compute_time for m in window], 0.99),
         }
@@ -220,6 +280,8 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             'rate_within_0.5pct_of_baseline': abs(result['driver_rate_vs_baseline_pct']) <= 0.5,
             'late_fraction_le_2x_baseline': result['driver_late_fraction'] <= 2.0 * bl,
             'cpu_per_cycle_le_150us': result['driver_cpu_per_cycle_us'] <= 150.0,
+            'not_exactly_one_sample_le_0.5pct': fresh['cycles_not_one_sample_pct'] <= 0.5,
+            'no_fault': not result['driver_faults'],
         }
         return result
     finally:
@@ -266,6 +328,9 @@ def main(argv=None) -> int:
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('--duration', type=float, default=30.0, help='seconds (default 30)')
     ap.add_argument('--rate', type=float, default=1000.0, help='control rate [Hz]')
+    ap.add_argument('--rt-priority', type=int, default=None, metavar='P',
+                    help="driver.rt_priority and sim.rt_priority (default: the parameter "
+                         "file's; 0 = the normal scheduler)")
     ap.add_argument('--json', help='also write the figures to this file')
     ap.add_argument('--logs', help='keep the node logs in this directory')
     ap.add_argument('--gains', action='store_true',
@@ -284,7 +349,9 @@ def main(argv=None) -> int:
         return 2
     if args.logs:
         os.makedirs(args.logs, exist_ok=True)
-    r = run_benchmark(args.duration, args.rate, log_dir=args.logs)
+    if args.rt_priority is not None and not 0 <= args.rt_priority <= 99:
+        ap.error('--rt-priority: 0..99')
+    r = run_benchmark(args.duration, args.rate, log_dir=args.logs, rt_priority=args.rt_priority)
     for k, v in r.items():
         if isinstance(v, float):
             print(f'{k:36s} {v:.4g}')

@@ -1,6 +1,6 @@
 """Feedback watchdog in real time: how fast the driver reacts when its drive bridge dies.
 
-    python -m bench.watchdog [--kills 10] [--feedback-timeout 0.01]     (from test/)
+    python -m bench.watchdog [--kills 10] [--feedback-timeout S]     (from test/)
 
 A realtime driver runs against the realtime sim (the stand-in for a drive bridge). The sim is
 SIGKILLed `--kills` times; each time this measures, from the message stamps (all wall clock on
@@ -89,7 +89,7 @@ class _Probe:
         with self.lock:
             return list(self.fb), list(self.eff), list(self.state)
 
-    def clear_fault(self, timeout: float = 2.0):
+    def clear_fault(self, timeout: float = 10.0):
         if not self.clear.wait_for_service(timeout_sec=timeout):
             return False, 'no ~/clear_fault service'
         fut = self.clear.call_async(self._trigger.Request())
@@ -132,16 +132,26 @@ PHASE_FAULT = 6
 PHASE_DISABLED = 0
 
 
-def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = '.',
+def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir: str = '.',
                  verbose: bool = True) -> dict:
+    """feedback_timeout: None = the parameter file's default (nothing overridden)."""
+    from dsdm_driver.params import load_defaults
+    defaults = load_defaults()[1]
+    timeout_args = []
+    if feedback_timeout is None:
+        feedback_timeout = defaults.feedback_timeout
+    else:
+        # the wall-clock timeout may not be shorter (params._cross_check)
+        timeout_args = ['-p', f'driver.feedback_timeout:={feedback_timeout}', '-p',
+                        f'driver.feedback_wall_timeout:='
+                        f'{max(feedback_timeout, defaults.feedback_wall_timeout)}']
     os.makedirs(logdir, exist_ok=True)
     ns = f'/bench_wd_{os.getpid()}'
     ros = ['--ros-args', '-r', f'__ns:={ns}']
     sim_args = [_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
                 '-p', 'sim.effort_timeout:=10.0']
     drv = _start([_exe('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
-                  '-p', 'driver.auto_downshift_on_contact:=false',
-                  '-p', f'driver.feedback_timeout:={feedback_timeout}'],
+                  '-p', 'driver.auto_downshift_on_contact:=false', *timeout_args],
                  os.path.join(logdir, 'watchdog_driver.log'))
     probe = _Probe(ns)
     sim = None
@@ -184,12 +194,16 @@ def run_watchdog(kills: int = 10, feedback_timeout: float = 0.01, logdir: str = 
             sim = None
             if not _wait(lambda: any(p == PHASE_FAULT for _, p, _ in probe.snapshot()[2][-50:]), 10):
                 raise RuntimeError('no FAULT within 10 s of the kill')
-            time.sleep(0.05)
-            fb, eff, st = probe.snapshot()
-            last_fb = fb[-1][0]
-            failsafe = next((e for e in eff[n_eff:] if e[0] > last_fb and not e[1]), None)
+            # the probe's topics arrive in their own order (it may lag under real-time
+            # threads): wait for the fail-safe effort itself
+            failsafe, end = None, time.monotonic() + 5.0
+            while failsafe is None and time.monotonic() < end:
+                time.sleep(0.05)
+                fb, eff, st = probe.snapshot()
+                last_fb = fb[-1][0]
+                failsafe = next((e for e in eff[n_eff:] if e[0] > last_fb and not e[1]), None)
             if failsafe is None:
-                raise RuntimeError('FAULT without a fail-safe effort')
+                raise RuntimeError('FAULT without a fail-safe effort (5 s)')
             fault = next(x[2] for x in st[n_st:] if x[1] == PHASE_FAULT)
             m = re.search(r'no feedback for ([0-9.]+) ms', fault)
             if not m:
@@ -233,12 +247,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog='python -m bench.watchdog',
                                  description=__doc__.split('\n\n')[0])
     ap.add_argument('--kills', type=int, default=10, help='sim kills to measure (default 10)')
-    ap.add_argument('--feedback-timeout', type=float, default=0.01,
-                    help="the driver's driver.feedback_timeout [s] (default 0.01)")
+    ap.add_argument('--feedback-timeout', type=float, default=None, metavar='S',
+                    help="the driver's driver.feedback_timeout [s] (default: the parameter "
+                         "file's)")
     ap.add_argument('--logdir', default='.', help='where the node logs go')
     a = ap.parse_args(argv)
-    if a.kills < 1 or not 0.001 <= a.feedback_timeout <= 10.0:
-        ap.error('--kills >= 1 and 0.001 <= --feedback-timeout <= 10 s')
+    if a.kills < 1 or (a.feedback_timeout is not None and
+                           not 0.002 <= a.feedback_timeout <= 10.0):
+        ap.error('--kills >= 1 and 0.002 <= --feedback-timeout <= 10 s')
     try:
         r = run_watchdog(a.kills, a.feedback_timeout, a.logdir)
     except (RuntimeError, OSError, subprocess.SubprocessError) as e:
