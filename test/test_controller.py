@@ -33,6 +33,8 @@ class Script:
         self.c, self.t, self.seq = c, 0.0, 0
         self.w1, self.w2, self.brake, self.sensed, self.drive = w1, w2, brake, sensed, drive
         self.q1 = self.q2 = 0.0
+        # the drive's side (None: not reported): its stamps and the effort it applied
+        self.stamp = self.applied = None
 
     def step(self, enable=True, feedback=True, **kw):
         for k, v in kw.items():
@@ -40,9 +42,12 @@ class Script:
         if feedback:
             self.q1 += self.w1 * DT
             self.q2 += self.w2 * DT
+            drive = () if self.stamp is None else (self.stamp, self.applied)
             self.c.set_feedback(self.t, self.q1, self.w1, self.q2, self.w2, self.brake,
-                                self.sensed, self.drive, self.seq)
+                                self.sensed, self.drive, self.seq, *drive)
             self.seq += 1
+            if self.stamp is not None:
+                self.stamp = round(self.stamp + DT, 9)
         o = self.c.step(self.t, enable)
         self.t = round(self.t + DT, 9)
         return o
@@ -400,6 +405,52 @@ def test_engage_timeout_is_a_fault():
     for _ in range(int(DP.engage_timeout / DT) + 1):
         o = s.step()                                     # the sensed brake never closes
     assert o.phase == C.PHASE_FAULT and 'engage' in o.fault
+
+
+def test_brake_timeouts_run_on_the_drive_clock():
+    """engage_timeout counts from the sample showing that the drive applied the request
+    (effort_sequence) to the newest sample's stamp: an effort that reaches the drive 0.3 s late,
+    or samples that stall 0.3 s, are no brake failure; a brake that then stays open is one,
+    engage_timeout (on the drive's clock) after the drive applied the request."""
+    n_timeout = int(DP.engage_timeout / DT)
+    # 1) the effort carrying the request reaches the drive 0.3 s late
+    c = ctrl(pacing='realtime')
+    s = Script(c)
+    s.stamp, s.applied = 100.0, -1             # the drive's own clock; nothing applied yet
+    s.command(0.0, HS)
+    s.step()
+    s.command(0.0, HF)
+    request_seq = s.seq
+    s.applied = request_seq - 1
+    assert s.step().phase == C.PHASE_ENGAGING
+    for _ in range(300):                        # samples flow; the request is not applied yet
+        assert s.step().phase == C.PHASE_ENGAGING
+    s.applied = request_seq                     # now it is; the sensed brake stays open
+    for _ in range(n_timeout - 1):
+        o = s.step()
+        assert o.phase == C.PHASE_ENGAGING, o.fault
+        s.applied += 1
+    for _ in range(3):
+        o = s.step()
+    assert o.phase == C.PHASE_FAULT and 'engage' in o.fault
+    # 2) the samples stall for 0.3 s while the brake engages: no verdict without samples, and
+    # the next one shows it engaged
+    c = ctrl(pacing='realtime')                 # feedback_timeout 0.5 s > the stall
+    s = Script(c)
+    s.stamp, s.applied = 100.0, -1
+    s.command(0.0, HS)
+    s.step()
+    s.command(0.0, HF)
+    s.applied = s.seq - 1
+    assert s.step().phase == C.PHASE_ENGAGING
+    s.applied = s.seq - 1
+    s.step()                                    # the drive has applied the request
+    for _ in range(300):
+        assert s.step(feedback=False).phase == C.PHASE_ENGAGING
+    s.stamp = round(s.stamp + 0.3, 9)           # the stalled samples arrive: the newest
+    s.applied = s.seq - 1
+    assert s.step(brake=True).phase == C.PHASE_HIGH_FORCE
+    assert c.counters.faults == 0
 
 
 def test_duplicate_and_out_of_order_feedback():

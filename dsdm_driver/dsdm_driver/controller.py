@@ -65,7 +65,7 @@ from .feedback_monitor import (FEEDBACK_ACCEPTED, FEEDBACK_DUPLICATE, FEEDBACK_R
 from .model import DsdmModel
 from .params import DriverParams, PlantParams
 from .phase_machine import (FAILSAFE_PHASES, POLICY_FAULT, POLICY_STAY_HIGH_SPEED,
-                            TRANSITIONS, PhaseMachine, ShiftRequest)
+                            TRANSITIONS, DriveClock, PhaseMachine, ShiftRequest)
 from .residual import TORQUE_RESIDUAL_WINDOW, TorqueResidual
 
 __all__ = [
@@ -163,8 +163,11 @@ class ShiftController:
         self.request = ShiftRequest(self.detector)
         # what the node should log (aborted and deferred shifts: rare events, with the reason)
         self.notes: collections.deque = collections.deque(maxlen=NOTES_KEPT)
+        # the drive's clock of the brake timers, updated by set_feedback (phase_machine doc)
+        self.drive_clock = DriveClock(math.nan)      # its period: set_params
         self.machine = PhaseMachine(cnt, self.request, self._set_fault,
-                                    lambda t, text: self.notes.append((t, text)))
+                                    lambda t, text: self.notes.append((t, text)),
+                                    self.drive_clock)
         self.hold = OutputHold(self.model)
         self.residual = TorqueResidual(plant, self._set_fault)
         self.monitor = FeedbackMonitor(plant, cnt, self.residual, self._set_fault,
@@ -192,6 +195,7 @@ class ShiftController:
         self.detector.set_thresholds(max(drv.contact_velocity_drop,
                                          contact_drop_floor(p, drv)), drv.contact_min_speed)
         self.monitor.set_params(drv)
+        self.drive_clock.period = 1.0 / drv.control_rate   # as the monitor's sample period
         # request below w_eps - REQUEST_MARGIN_COUNTS M1 counts per period: the hysteresis
         # against chatter; a locked M1 has "moved" when its angle changed by more than twice
         # the count band
@@ -236,17 +240,26 @@ class ShiftController:
 
     def set_feedback(self, t: float, m1_position: float, m1_velocity: float,
                      m2_position: float, m2_velocity: float, brake_engaged: bool,
-                     brake_sensed: bool, drive_enabled: bool, sequence: int) -> int:
+                     brake_sensed: bool, drive_enabled: bool, sequence: int,
+                     stamp: float = math.nan, effort_sequence: int | None = None) -> int:
         """One ActuatorFeedback sample taken at time t. Returns FEEDBACK_ACCEPTED,
         FEEDBACK_DUPLICATE (same sequence as the last: the caller re-answers it) or
         FEEDBACK_REJECTED: out of order (older sequence while running: not answered), or
         in order but unusable (non-finite, implausible jump, stuck encoder): counted, and
         `held_sample` is True: the caller runs step() anyway, which answers this sequence
-        with the last accepted estimate; max_rejected_samples in a row fault."""
+        with the last accepted estimate; max_rejected_samples in a row fault.
+        stamp [s]: the sample's own stamp on the drive's clock (NaN: t); effort_sequence: the
+        ActuatorFeedback field, the last effort the drive applied (None: not reported). Both
+        feed the brake timers (phase_machine.DriveClock)."""
         self._set_now(t)
-        status = self.monitor.accept(self.machine.phase, t, m1_position, m1_velocity,
-                                     m2_position, m2_velocity, brake_engaged, brake_sensed,
-                                     drive_enabled, sequence)
+        mon = self.monitor
+        status = mon.accept(self.machine.phase, t, m1_position, m1_velocity, m2_position,
+                            m2_velocity, brake_engaged, brake_sensed, drive_enabled, sequence)
+        if status == FEEDBACK_ACCEPTED or mon.held_sample:
+            clock = self.drive_clock
+            clock.now = t if stamp != stamp else stamp
+            clock.sequence = sequence
+            clock.applied = effort_sequence
         if self.monitor.first and not self.filter.ever_applied:
             # until the first valid command the driver holds the mode the actuator is in (a
             # disabled drive has its power-off brake closed: HIGH_FORCE)

@@ -104,10 +104,12 @@ def feedback_drive(fb):
 
 
 def feedback_to_controller(ctrl: ShiftController, t: float, fb) -> int:
-    """unpack_feedback() values -> ShiftController.set_feedback at controller time t."""
+    """unpack_feedback() values -> ShiftController.set_feedback at controller time t (the
+    sample's stamp and effort_sequence go along for the brake timers)."""
     v = fb[1]
     return ctrl.set_feedback(t, v[_FB_Q1], v[_FB_W1], v[_FB_Q2], v[_FB_W2], v[_FB_BRAKE],
-                             v[_FB_SENSED], v[_FB_DRIVE], v[_FB_SEQ])
+                             v[_FB_SENSED], v[_FB_DRIVE], v[_FB_SEQ], fb[0] * 1e-9,
+                             v[_FB_EFFORT])
 
 
 def command_to_controller(ctrl: ShiftController, t_now: float, t_effect: float, msg) -> int:

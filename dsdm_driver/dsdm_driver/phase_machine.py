@@ -19,9 +19,15 @@ Phases (`PhaseMachine`, seed §Control Algorithms; State.PHASE_*):
   the request is withdrawn and it re-synchronises (counted). HIGH_FORCE once the brake is
   engaged (sensed, or brake_engage_delay after the request when the hardware cannot sense it).
   A sync longer than sync_timeout follows sync_timeout_policy; a brake not engaged
-  engage_timeout after the request -> fault ("M2 holds").
+  engage_timeout after the drive applied the request -> fault ("M2 holds").
 * up-shift: RELEASING -> HIGH_SPEED once released; not released within engage_timeout +
-  brake_release_delay -> fault.
+  brake_release_delay after the drive applied the request -> fault.
+The two brake timeouts run on the drive's clock (`DriveClock`): from the sample whose
+effort_sequence shows that the drive applied the effort carrying the request, to the newest
+sample's stamp. A DDS stall of the efforts or of the samples (0.33 s here when a process joins
+the domain: README, "Timeouts") then delays the verdict instead of faking a brake failure. In
+lockstep the drive applies the answer to sample k before sample k+1, so the timers are those of
+the controller clock.
 * in HIGH_FORCE, M1 turning more than count jitter explains since the lock -> fault (the brake
   slips, or, unsensed, never closed: "M2 holds").
 Every change goes through goto() and is checked against TRANSITIONS (illegal ones are counted
@@ -38,7 +44,7 @@ from .constants import (FAULT_BRAKE_NOT_ENGAGED, FAULT_BRAKE_NOT_RELEASED, FAULT
                         PHASE_RELEASING, PHASE_SYNCHRONIZING, REACTION_FAIL_SAFE,
                         REACTION_M2_HOLDS)
 
-__all__ = ['PhaseMachine', 'ShiftRequest', 'TRANSITIONS', 'POLICY_STAY_HIGH_SPEED',
+__all__ = ['PhaseMachine', 'ShiftRequest', 'DriveClock', 'DriveTimer', 'TRANSITIONS', 'POLICY_STAY_HIGH_SPEED',
            'POLICY_FAULT', 'FAILSAFE_PHASES']
 
 POLICY_STAY_HIGH_SPEED = 'stay_high_speed'
@@ -105,13 +111,59 @@ class ShiftRequest:
         self.detector.reset()
 
 
+class DriveClock:
+    """The drive's side of the last accepted sample, for the brake timers (module doc): its
+    stamp `now` [s], its `sequence`, and `applied`, the feedback_sequence of the last effort
+    the drive applied (None: the drive does not say; every effort counts as applied at once).
+    Updated in place by the controller for every accepted sample."""
+
+    __slots__ = ('now', 'sequence', 'applied', 'period')
+
+    def __init__(self, period: float):
+        self.now = math.nan
+        self.sequence = -1
+        self.applied = None
+        self.period = period
+
+
+class DriveTimer:
+    """Time since the drive applied a request, on a DriveClock: started in the cycle that
+    makes the request (whose effort answers clock.sequence), running from the period in which
+    the drive applied it. No allocation."""
+
+    __slots__ = ('clock', 'sequence', 't0')
+
+    def __init__(self, clock: DriveClock):
+        self.clock = clock
+        self.sequence = -1
+        self.t0 = math.nan
+
+    def start(self) -> None:
+        c = self.clock
+        self.sequence = c.sequence
+        self.t0 = c.now if c.applied is None else math.nan
+
+    def elapsed(self) -> float:
+        """[s] 0 until the drive has applied the request."""
+        c = self.clock
+        if self.t0 != self.t0:
+            if c.applied is None or c.applied < self.sequence:
+                return 0.0
+            self.t0 = c.now - c.period     # applied during the period before this sample
+        return c.now - self.t0
+
+
 class PhaseMachine:
     """The phases (module doc). `advance()` runs the transitions of one cycle; faults go to
     on_fault(reason, reaction, fault_code), which moves the machine to PHASE_FAULT through
     goto(). on_transition(t, from, to) is an optional hook (tests)."""
 
-    def __init__(self, counters, request: ShiftRequest, on_fault, on_note=None):
+    def __init__(self, counters, request: ShiftRequest, on_fault, on_note=None,
+                 clock: DriveClock | None = None):
         self.counters = counters
+        self.clock = clock or DriveClock(math.nan)
+        self.engage_timer = DriveTimer(self.clock)
+        self.release_timer = DriveTimer(self.clock)
         self.request = request
         self._on_fault = on_fault
         self._on_note = on_note or (lambda t, text: None)
@@ -120,7 +172,6 @@ class PhaseMachine:
         self.on_transition = None
         self.t_now = math.nan
         self.t_shift_request = math.nan
-        self.t_brake_request = math.nan
         self.t_release_request = math.nan
         self.q1_lock = 0.0              # M1 angle when HIGH_FORCE was entered [rad]
         self.q1 = 0.0                   # M1 angle of the sample in use [rad]
@@ -206,7 +257,7 @@ class PhaseMachine:
                              'ms of synchronisation: HIGH_SPEED commanded again')
         elif abs(w1) < w_req and abs(w1_pred) < w_req:
             self.goto(PHASE_ENGAGING, t)
-            self.t_brake_request = t
+            self.engage_timer.start()
             cnt.last_sync_duration = t - self.t_shift_request
         elif t - self.t_shift_request > drv.sync_timeout:
             cnt.sync_timeouts += 1
@@ -230,6 +281,7 @@ class PhaseMachine:
         if self._target == MODE_HIGH_SPEED:
             self.goto(PHASE_RELEASING, t)
             self.t_release_request = t
+            self.release_timer.start()
             cnt.aborted_shifts += 1
             self.request.contact_active = False
             self._on_note(t, 'down-shift aborted while the brake was engaging: HIGH_SPEED '
@@ -248,7 +300,7 @@ class PhaseMachine:
             cnt.shift_count += 1
             cnt.downshift_count += 1
             self.request.contact_active = False
-        elif t - self.t_brake_request > drv.engage_timeout:
+        elif self.engage_timer.elapsed() > drv.engage_timeout:
             self._on_fault(f'brake not engaged {1e3 * drv.engage_timeout:.0f} ms after the '
                            'request (engage_timeout): M2 holds the output, M1 holds w1 at 0, '
                            'brake still requested', REACTION_M2_HOLDS, FAULT_BRAKE_NOT_ENGAGED)
@@ -257,9 +309,10 @@ class PhaseMachine:
         if self._target == MODE_HIGH_SPEED:
             self.goto(PHASE_RELEASING, t)
             self.t_release_request = t
+            self.release_timer.start()
         elif not engaged:
             # the brake opened by itself: request it again (engage_timeout applies)
-            self.t_brake_request = t
+            self.engage_timer.start()
             self.t_shift_request = t
             self.goto(PHASE_ENGAGING if abs(w1) < self.w_request else PHASE_SYNCHRONIZING, t)
         elif new_fb and abs(self.q1 - self.q1_lock) > self.slip_angle:
@@ -284,6 +337,6 @@ class PhaseMachine:
             cnt.shift_count += 1
             cnt.upshift_count += 1
             self.request.detector.reset()
-        elif t - self.t_release_request > self.release_timeout:
+        elif self.release_timer.elapsed() > self.release_timeout:
             self._on_fault(f'brake not released {1e3 * self.release_timeout:.0f} ms after the '
                            'request', REACTION_FAIL_SAFE, FAULT_BRAKE_NOT_RELEASED)
