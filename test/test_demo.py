@@ -166,3 +166,25 @@ def test_demo_realtime_end_to_end(tmp_path):
     # the true contact and lock instants are on the stamps' clock (wall time here): the seed's
     # contact -> HF figure is a few tens of ms, as in lockstep
     assert 0.0 < first['contact_to_hf'] < 0.1, first
+
+
+def test_completion_problems_name_each_reason():
+    """What makes a finished run a failure (pure: no processes): a commanded HIGH_FORCE or a
+    contact with the detector on asks for a down-shift; a driver fault or a drive watchdog trip
+    where the scenario injects none."""
+    from dsdm_sim_node.experiment import completion_problems, expects_downshift
+    from dsdm_sim_node.scenario import load_scenario
+    css, stiff, free = (load_scenario(n) for n in ('constant_speed_shift', 'stiff_object',
+                                                   'free_motion'))
+    assert expects_downshift(css, {}) and expects_downshift(stiff, {})
+    assert not expects_downshift(free, {})
+    assert not expects_downshift(stiff, {'auto_downshift_on_contact': False})
+    assert not expects_downshift(stiff, {'driver.auto_downshift_on_contact': False})
+    done = {'summary': {'downshifts_engaged': 1}, 'driver': {'faults': []}}
+    assert completion_problems(css, {}, done, 0) == []
+    none = {'summary': {'downshifts_engaged': 0}, 'driver': {'faults': ['no feedback']}}
+    problems = completion_problems(css, {}, none, 2)
+    assert len(problems) == 3
+    assert any('the driver faulted: no feedback' in p for p in problems)
+    assert any('watchdog tripped 2 time(s)' in p for p in problems)
+    assert any('no completed down-shift' in p for p in problems)

@@ -296,9 +296,9 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
 def expects_downshift(scenario, overrides: dict) -> bool:
     """The scenario asks for a down-shift: a HIGH_FORCE command in its schedule, or a contact
     (an environment that touches the output) with the contact-triggered down-shift on."""
-    cmd = scenario.command
-    if cmd.get('mode') == 'high_force' or any(c.get('mode') == 'high_force'
-                                              for c in cmd.get('changes', []) or []):
+    from dsdm_driver.constants import MODE_HIGH_FORCE
+    if scenario.command and any(seg['mode'] == MODE_HIGH_FORCE
+                                for seg in schedule_of(scenario)[0]):
         return True
     auto = overrides.get('auto_downshift_on_contact',
                          overrides.get('driver.auto_downshift_on_contact'))
