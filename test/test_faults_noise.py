@@ -87,6 +87,26 @@ def test_plausibility_stuck_reading_and_rebase():
     assert e2.update(jumped + 10.0 * T, 10.0, T) == pytest.approx(10.0)
 
 
+def test_plausibility_after_a_gap_uses_the_samples_own_velocity():
+    """After a 0.333 s gap (a DDS stall) in which M2 accelerated at a constant 4500 rad/s^2,
+    the constant-velocity prediction is off by 250 rad (79,400 counts, more than the 200 counts
+    per period spanned, 66,600, that the check allows: the session's "encoder jump of -78776
+    counts"); the trapezoid with the sample's own velocity is exact. A jump on top of that is
+    still one."""
+    e = VelocityEstimator(PP.m2_encoder_ticks, noise_ticks=0, jump_ticks=200)
+    e.update(0.0, 100.0, T)
+    k = 333
+    dt, a = k * T, 4500.0
+    v_end = 100.0 + a * dt
+    theta = 100.0 * dt + 0.5 * a * dt * dt                 # constant acceleration
+    assert not e.plausible(theta, dt, k)                   # constant velocity: a "jump"
+    assert e.plausible(theta, dt, k, v_end)                # the trapezoid: exact
+    assert abs(e.deviation(theta, dt, k, v_end)) < 1e-9
+    assert not e.plausible(theta + 1.01 * k * 200 * e.q, dt, k, v_end)
+    # over one period the prediction stays the estimate's velocity (v_end not used)
+    assert e.deviation(0.5, T, 1.0, 1e6) == e.deviation(0.5, T)
+
+
 def test_w_eps_must_exceed_two_counts_per_period():
     from dsdm_driver.params import load_parameter_file, default_parameter_file
     values = load_parameter_file(default_parameter_file())

@@ -90,13 +90,24 @@ class VelocityEstimator:
         self.v_raw = math.nan
         self.theta_raw = math.nan
 
-    def plausible(self, theta: float, dt: float, periods: float = 1.0) -> bool:
-        """False when theta deviates from the prediction by more than encoder_jump_ticks per
-        sample period it spans (`periods` = dt / T: after a gap of k periods the motor may
-        have changed speed k times as long)."""
+    def deviation(self, theta: float, dt: float, periods: float = 1.0,
+                  v_end: float = math.nan) -> float:
+        """[rad] theta minus its prediction dt after the estimate. Over one period the
+        prediction is the estimate's velocity; after a gap (periods > 1) with the sample's own
+        velocity v_end, the mean of the two (the trapezoid: exact for a constant
+        acceleration; over a gap of 0.33 s, a DDS stall here, M2 changes speed by hundreds of
+        rad/s, and a constant-velocity prediction is off by tens of thousands of counts)."""
+        w = self.w if periods <= 1.0 or v_end != v_end else 0.5 * (self.w + v_end)
+        return theta - (self.theta + w * dt)
+
+    def plausible(self, theta: float, dt: float, periods: float = 1.0,
+                  v_end: float = math.nan) -> bool:
+        """False when theta deviates from the prediction (deviation()) by more than
+        encoder_jump_ticks per sample period it spans (`periods` = dt / T: after a gap of k
+        periods the motor may have changed speed k times as long)."""
         if not self.valid:
             return True
-        return abs(theta - (self.theta + self.w * dt)) <= self.jump * max(1.0, periods)
+        return abs(self.deviation(theta, dt, periods, v_end)) <= self.jump * max(1.0, periods)
 
     def stuck(self, theta: float, v_drive: float, dt: float) -> bool:
         """True when the reading repeats the previous one exactly while its velocity says the

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import math
 
-from .constants import (FAULT_DRIVE_RESTARTED, FAULT_FEEDBACK_IMPLAUSIBLE, FAULT_FEEDBACK_LOST,
-                        PHASE_DISABLED, PHASE_FAULT, REACTION_FAIL_SAFE)
+from .constants import (FAILSAFE_PHASES, FAULT_DRIVE_RESTARTED, FAULT_FEEDBACK_IMPLAUSIBLE,
+                        FAULT_FEEDBACK_LOST, PHASE_FAULT, REACTION_FAIL_SAFE)
 from .counters import Counters
 from .estimator import VelocityEstimator
 
@@ -32,7 +32,6 @@ REORDER_WINDOW = 100
 # max_rejected_samples implausible samples within this window [s] fault.
 REJECT_WINDOW = 1.0
 
-_FAILSAFE_PHASES = (PHASE_DISABLED, PHASE_FAULT)
 
 
 class FeedbackMonitor:
@@ -92,7 +91,7 @@ class FeedbackMonitor:
         self.held_sample = False
         self.first = False
         self._faulted = phase == PHASE_FAULT
-        running = phase not in _FAILSAFE_PHASES
+        running = phase not in FAILSAFE_PHASES
         restarted = False
         if self.valid:
             status = self._sequence(t, sequence, running)
@@ -206,13 +205,14 @@ class FeedbackMonitor:
                 self.q2 += off2
                 cnt.encoder_rebases += 1
                 rebased = True
-            elif not (e1.plausible(m1_position, dt, k) and e2.plausible(m2_position, dt, k)):
+            elif not (e1.plausible(m1_position, dt, k, m1_velocity) and
+                      e2.plausible(m2_position, dt, k, m2_velocity)):
                 cnt.implausible_samples += 1
-                j1 = (m1_position - (e1.theta + e1.w * dt)) / e1.q
-                j2 = (m2_position - (e2.theta + e2.w * dt)) / e2.q
-                bad = (f'M1 encoder jump of {j1:.0f} counts'
-                       if not e1.plausible(m1_position, dt, k)
-                       else f'M2 encoder jump of {j2:.0f} counts')
+                bad = (f'M1 encoder jump of '
+                       f'{e1.deviation(m1_position, dt, k, m1_velocity) / e1.q:.0f} counts'
+                       if not e1.plausible(m1_position, dt, k, m1_velocity) else
+                       f'M2 encoder jump of '
+                       f'{e2.deviation(m2_position, dt, k, m2_velocity) / e2.q:.0f} counts')
                 self._last_jump_seq = sequence
         e1.note_raw(m1_position, m1_velocity)
         e2.note_raw(m2_position, m2_velocity)
