@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 
-from .constants import (MODE_HIGH_SPEED, PHASE_DISABLED, PHASE_ENGAGING, PHASE_FAULT,
+from .constants import (FAILSAFE_PHASES, MODE_HIGH_SPEED, PHASE_ENGAGING, PHASE_FAULT,
                         PHASE_HIGH_FORCE, PHASE_HIGH_SPEED, PHASE_RELEASING,
                         PHASE_SYNCHRONIZING)
 
@@ -40,7 +40,6 @@ ENVELOPE_SPEED_MARGIN = 3.0       # [rad/s]
 # drive the joint back further than that.
 HOLD_MAX_ERROR = 0.010
 
-_FAILSAFE = (PHASE_DISABLED, PHASE_FAULT)   # zero torque (but "M2 holds"), brake requested
 
 
 def motor_torque_bounds(limit: float, stall: float, no_load: float, w: float,
@@ -170,8 +169,8 @@ class TorqueAllocator:
             w1_target = 0.0
             gain = drv.sync_gain
             tau_d = 0.0
-        self.request = ph in (PHASE_ENGAGING, PHASE_HIGH_FORCE) or ph in _FAILSAFE
-        self.enable = ph not in _FAILSAFE or hold
+        self.request = ph in (PHASE_ENGAGING, PHASE_HIGH_FORCE) or ph in FAILSAFE_PHASES
+        self.enable = ph not in FAILSAFE_PHASES or hold
         if self.enable:
             self._limit(tau1, tau2, gain, w1_target, w1, w2, hold)
         else:

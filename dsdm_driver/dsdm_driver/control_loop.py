@@ -181,11 +181,8 @@ class ControlLoop:
         """driver.rt_priority / cpu_affinity / lock_memory on this thread (rt.py), once; what
         is not permitted is one warning, and the loop runs on as it is."""
         drv = self.drv
-        cpus = rt.parse_cpus(drv.cpu_affinity)
-        rt.freeze_heap()
-        problems = rt.apply_to_this_thread(drv.rt_priority, cpus, drv.lock_memory)
-        if not problems:     # the threads the loop depends on (rt.raise_process_threads)
-            problems = rt.raise_process_threads(drv.rt_priority, cpus)[1]
+        problems = rt.go_realtime(drv.rt_priority, rt.parse_cpus(drv.cpu_affinity),
+                                  drv.lock_memory)
         self.scheduling = rt.describe_this_thread()
         if problems:
             self.node.get_logger().warn('real-time scheduling: ' + '; '.join(problems))
@@ -348,12 +345,13 @@ class ControlLoop:
 
     def _warn_bad_input(self) -> None:
         now = time.monotonic()
-        c = self.ctrl.counters
-        cur = (c.rejected_commands, c.rejected_feedback)
-        if now - self._warn_t >= WARN_PERIOD_S and cur != self._warned:
+        if now - self._warn_t < WARN_PERIOD_S:
+            return                          # throttled: nothing built in the 1 kHz path
+        c, warned = self.ctrl.counters, self._warned
+        if c.rejected_commands != warned[0] or c.rejected_feedback != warned[1]:
             self._warn_t = now
-            self.node.get_logger().warn(bad_input_report(c, self._warned))
-            self._warned = cur
+            self.node.get_logger().warn(bad_input_report(c, warned))
+            self._warned = (c.rejected_commands, c.rejected_feedback)
 
 
 def drive_lost_its_driver(model, drv, w1: float, w2: float, drive_enabled: bool):

@@ -361,11 +361,12 @@ class ShiftController:
         new_fb = mon.fresh
         mon.fresh = False
         machine.q1 = mon.q1
+        w_o = self.model.output_velocity(mon.w1, mon.w2)    # once per cycle: w1, w2 stay
         self._enable(t, enable, engaged)
         target = self.request.target(mode_cmd)
-        fired, target = self._detect_contact(t, new_fb, mode_cmd, target)
+        fired, target = self._detect_contact(t, new_fb, mode_cmd, target, w_o)
         machine.advance(t, target, mode_cmd, mon.w1, mon.w1_pred, engaged, new_fb, mon.sensed,
-                        mon.est1.q, self.model.output_velocity(mon.w1, mon.w2))
+                        mon.est1.q, w_o)
         a = self.allocator
         a.allocate(machine.phase, mode_cmd, tau_d, f.expected_impulse, mon.w1, mon.w2, mon.q1,
                    mon.q2)
@@ -375,12 +376,11 @@ class ShiftController:
             self._t_request_edge = t
         # detector prediction for the next interval (model eq. f2, no contact)
         if machine.phase == PHASE_HIGH_SPEED:
-            self._a_pred = self.model.hs_accel(self.model.output_velocity(mon.w1, mon.w2),
-                                               mon.w1, a.tau1, a.tau2, 0.0)[0]
+            self._a_pred = self.model.hs_accel(w_o, mon.w1, a.tau1, a.tau2, 0.0)[0]
         else:
             self._a_pred = 0.0
         self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive)
-        self._fill(engaged, mode_cmd, stale, fired)
+        self._fill(engaged, mode_cmd, stale, fired, w_o)
         return o
 
     def _watchdogs(self, t: float) -> bool:
@@ -415,15 +415,15 @@ class ShiftController:
         if not enable:
             self._hold_lost()                     # ~/enable false / inactive: fail-safe
 
-    def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int):
+    def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int,
+                        w_o: float):
         """The contact detector (steady HS only, on new samples whose velocity the encoders
         confirm: not on the first sample after a start, which has only the drive's velocity).
         Returns (fired, target)."""
         mon = self.monitor
         if not (self.machine.phase == PHASE_HIGH_SPEED and new_fb and mon.estimated):
             return False, target
-        fired = self.detector.update(t, self.model.output_velocity(mon.w1, mon.w2),
-                                     self._a_pred)
+        fired = self.detector.update(t, w_o, self._a_pred)
         self.out.contact_residual = self.detector.residual
         if fired:
             self.counters.contacts_detected += 1
@@ -433,7 +433,8 @@ class ShiftController:
                 target = MODE_HIGH_FORCE
         return fired, target
 
-    def _fill(self, engaged: bool, mode_cmd: int, stale: bool, fired: bool) -> None:
+    def _fill(self, engaged: bool, mode_cmd: int, stale: bool, fired: bool,
+              w_o: float) -> None:
         o, a, m, mon = self.out, self.allocator, self.model, self.monitor
         ph = self.machine.phase
         o.m1_torque = a.tau1
@@ -447,7 +448,7 @@ class ShiftController:
         o.mode_commanded = mode_cmd
         if mon.valid:
             o.output_position = mon.q1 / m.r1 + mon.q2 / m.r2
-            o.output_velocity = m.output_velocity(mon.w1, mon.w2)
+            o.output_velocity = w_o
             o.m1_velocity = mon.w1
             o.m2_velocity = mon.w2
         o.m1_velocity_target = a.w1_target

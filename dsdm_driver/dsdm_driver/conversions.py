@@ -18,7 +18,7 @@ from .counters import Counters
 __all__ = ['EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource', 'stamp_to_ns',
            'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback', 'feedback_to_controller',
            'command_to_controller', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
-           'fill_joint_state', 'feedback_sequence', 'feedback_drive',
+           'fill_joint_state', 'feedback_drive',
            'feedback_effort_sequence']
 
 class LoopFigures:
@@ -86,10 +86,6 @@ def unpack_feedback(data: bytes):
     frame_id; None if it is not little-endian CDR or is too short."""
     got = FEEDBACK.unpack(data)
     return None if got is None else (got[0], got[1])
-
-
-def feedback_sequence(fb) -> int:
-    return fb[1][_FB_SEQ]
 
 
 def feedback_effort_sequence(fb) -> int:

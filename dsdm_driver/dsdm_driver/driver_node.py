@@ -86,7 +86,6 @@ class DriverNode(LifecycleNode):
         self._next_wait_log = 0.0
         self.sent_effort = 0               # messages published (printed at exit: what a
         self.sent_state = 0                # recorder must have received)
-        self.configure_error = ''
         # the application side lives as long as the node (a commander and monitors can connect
         # before the hardware is); the hardware side is connected on configure
         self._state_pub = self.create_publisher(State, 'dsdm/state', writer_qos(STATE_QOS))
@@ -147,10 +146,8 @@ class DriverNode(LifecycleNode):
     def on_configure(self, state) -> TransitionCallbackReturn:
         values, err = self._load_parameters()
         if values is None:
-            self.configure_error = err
             self.get_logger().error(f'cannot configure: {err}')
             return TransitionCallbackReturn.FAILURE
-        self.configure_error = ''
         drv = prm.driver_params(values)
         self._ctrl = ShiftController(prm.plant_params(values), drv)
         # hardware interface (a plain publisher: the fail-safe must go out in every state)

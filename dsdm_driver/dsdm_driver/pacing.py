@@ -22,8 +22,8 @@ class _Timespec(ctypes.Structure):
     _fields_ = [('tv_sec', ctypes.c_long), ('tv_nsec', ctypes.c_long)]
 
 
-_libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
-_clock_nanosleep = _libc.clock_nanosleep
+LIBC = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
+_clock_nanosleep = LIBC.clock_nanosleep
 _clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec),
                              ctypes.POINTER(_Timespec)]
 _clock_nanosleep.restype = ctypes.c_int
@@ -59,18 +59,12 @@ class LoopStats:
             self.n += 1
 
     def take_summary(self, late_threshold_s: float) -> dict:
-        """summary() of the window so far, and a new window (atomic)."""
+        """Percentiles of the window so far (at 1 Hz, may allocate), and a new window
+        (atomic)."""
         with self._lock:
             k = min(self.n, self.size)
             per, com = self.periods[:k], self.computes[:k]
             self.n = self.idx = 0
-        return self._summary(per, com, late_threshold_s)
-
-    def summary(self, late_threshold_s: float) -> dict:
-        """Percentiles of the window (called at 1 Hz, may allocate)."""
-        with self._lock:
-            k = min(self.n, self.size)
-            per, com = self.periods[:k], self.computes[:k]
         return self._summary(per, com, late_threshold_s)
 
     @staticmethod
@@ -91,11 +85,6 @@ class LoopStats:
             'late_fraction': sum(1 for x in per if x > late_threshold_s) / k,
             'compute_p50': pct(com, 0.50), 'compute_p99': pct(com, 0.99), 'compute_max': com[-1],
         }
-
-    def reset(self) -> None:
-        with self._lock:
-            self.n = 0
-            self.idx = 0
 
 
 class DeadlineLoop:
@@ -154,7 +143,6 @@ class PhaseLock:
         self.period_ns = int(round(1e9 / rate_hz))
         self.slack_ns = int(round(slack * self.period_ns))
         self.deadline_ns = 0          # fallback: a cycle runs at this instant without a sample
-        self.cycles = 0
         self.fresh = [0, 0, 0]        # cycles that consumed 0, 1, >= 2 fresh samples
         self.overruns = 0             # periods missed: skipped deadlines, samples not answered
         self.last_start_ns = 0
@@ -198,5 +186,4 @@ class PhaseLock:
         if self.last_start_ns:
             self.last_period = (now_ns - self.last_start_ns) * 1e-9
         self.last_start_ns = now_ns
-        self.cycles += 1
         return missed

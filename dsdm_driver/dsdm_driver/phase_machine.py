@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 
-from .constants import (FAULT_BRAKE_NOT_ENGAGED, FAULT_BRAKE_NOT_RELEASED, FAULT_BRAKE_SLIP,
+from .constants import (FAILSAFE_PHASES, FAULT_BRAKE_NOT_ENGAGED, FAULT_BRAKE_NOT_RELEASED, FAULT_BRAKE_SLIP,
                         FAULT_SYNC_TIMEOUT, MODE_HIGH_FORCE, MODE_HIGH_SPEED, PHASE_DISABLED,
                         PHASE_ENGAGING, PHASE_FAULT, PHASE_HIGH_FORCE, PHASE_HIGH_SPEED,
                         PHASE_RELEASING, PHASE_SYNCHRONIZING, REACTION_FAIL_SAFE,
@@ -50,7 +50,6 @@ __all__ = ['PhaseMachine', 'ShiftRequest', 'DriveClock', 'DriveTimer', 'TRANSITI
 POLICY_STAY_HIGH_SPEED = 'stay_high_speed'
 POLICY_FAULT = 'fault'
 
-FAILSAFE_PHASES = (PHASE_DISABLED, PHASE_FAULT)
 
 # The documented phase transitions: {from: allowed to}. DISABLED is reachable from every phase
 # (torque off, no feedback), FAULT from every phase but itself, and FAULT is left only by

@@ -77,8 +77,9 @@ class Waiter:
         self._ws = _rclpy.WaitSet(len(self._subs), 1 if guard else 0, 0, 0, 0, 0,
                                   context.handle)
 
-    def wait(self, timeout_ns: int) -> bool:
-        """True when a subscription is ready; False on timeout or guard trigger."""
+    def wait(self, timeout_ns: int) -> None:
+        """Until a subscription is ready, the guard fires or the timeout (the caller takes
+        what is there: no list of ready entities is built per wait)."""
         ws = self._ws
         ws.clear_entities()
         for s in self._subs:
@@ -86,7 +87,6 @@ class Waiter:
         if self._guard is not None:
             ws.add_guard_condition(self._guard.handle)
         ws.wait(timeout_ns)
-        return bool(ws.get_ready_entities('subscription'))
 
 
 

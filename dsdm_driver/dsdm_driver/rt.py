@@ -12,12 +12,12 @@ controller_manager's default priority is 50; `chrt -f 50` does the same from out
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
 import os
 import sys
 
-__all__ = ['freeze_heap', 'apply_to_this_thread', 'raise_process_threads', 'parse_cpus',
+__all__ = ['go_realtime', 'freeze_heap', 'apply_to_this_thread', 'raise_process_threads',
+           'parse_cpus',
            'current_policy', 'describe_this_thread', 'RECEPTION_THREADS']
 
 # Fast DDS's shared-memory reception threads ('dds.shm.<port>'; not the port watchdog
@@ -91,7 +91,16 @@ def describe_this_thread() -> str:
 OTHER_THREADS_PRIORITY = 1   # SCHED_FIFO of the process's other threads
 
 
-def raise_process_threads(priority: int, cpus: set[int]) -> tuple[int, list[str]]:
+def go_realtime(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
+    """What a 1 kHz loop's thread does once before its loop (the driver's control thread,
+    the realtime sim's): freeze the heap, its own scheduling, then the threads it depends on.
+    Returns the problems (empty: all applied), to be logged once."""
+    freeze_heap()
+    problems = apply_to_this_thread(priority, cpus, lock_memory)
+    return problems or raise_process_threads(priority, cpus)
+
+
+def raise_process_threads(priority: int, cpus: set[int]) -> list[str]:
     """The rest of this process onto SCHED_FIFO, once the loop's own thread has it:
 
       - the middleware's reception threads (RECEPTION_THREADS) get `priority` (and `cpus`):
@@ -102,14 +111,13 @@ def raise_process_threads(priority: int, cpus: set[int]) -> tuple[int, list[str]
         GIL, or a DataWriter's mutex (a write waits for it while the event thread sends a
         heartbeat). Preempted by another process while holding it, it stalled the loop by
         5 to 140 ms here while processes started nearby (README, "Real-time scheduling").
-    Returns (threads changed, problems)."""
+    Returns the problems (empty: done)."""
     if priority <= 0:
-        return 0, []
+        return []
     try:
         tids = os.listdir('/proc/self/task')
     except OSError as e:
-        return 0, [f'/proc/self/task: {e.strerror}']
-    changed, problems = 0, []
+        return [f'/proc/self/task: {e.strerror}']
     for tid in tids:
         t = int(tid)
         try:
@@ -122,12 +130,11 @@ def raise_process_threads(priority: int, cpus: set[int]) -> tuple[int, list[str]
                 priority if reception else min(priority, OTHER_THREADS_PRIORITY)))
             if reception and cpus:
                 os.sched_setaffinity(t, cpus)
-            changed += 1
         except PermissionError:
-            return changed, ['SCHED_FIFO for the process\'s other threads not permitted']
+            return ['SCHED_FIFO for the process\'s other threads not permitted']
         except (OSError, ValueError):
             continue                       # ended meanwhile
-    return changed, problems
+    return []
 
 
 def apply_to_this_thread(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
@@ -150,8 +157,8 @@ def apply_to_this_thread(priority: int, cpus: set[int], lock_memory: bool) -> li
             problems.append(f'CPU affinity {sorted(cpus)}: {e.strerror} (this machine has CPUs '
                             f'0-{(os.cpu_count() or 1) - 1})')
     if lock_memory:
-        libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
-        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+        from .pacing import LIBC                # loaded once, by the pacing module
+        if LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
             err = ctypes.get_errno()
             problems.append('mlockall: ' + (os.strerror(err) if err != errno.EPERM else
                                             'not permitted (needs CAP_IPC_LOCK or a memlock '

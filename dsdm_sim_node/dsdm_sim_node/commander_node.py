@@ -29,6 +29,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.time import Time
 
+from dsdm_driver.conversions import stamp_to_seconds
 from dsdm_driver.qos import COMMAND_QOS, TRUTH_QOS
 from dsdm_msgs.msg import Command, SimTruth
 
@@ -123,7 +124,7 @@ class CommanderNode(Node):
 
     def _on_truth(self, msg):
         if self.base != self.base:
-            self.base = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            self.base = stamp_to_seconds(msg.header.stamp)
 
     def _tick(self):
         if self.truth_sub is not None and self.base == self.base:

@@ -245,7 +245,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         # The sim ends the run; the others must stay up until then.
         limit = 60.0 + duration * (3.0 if realtime else 30.0)
         deadline = time.monotonic() + limit
-        while sim.popen.poll() is None and not (realtime and _sim_done(sim.log)):
+        while sim.popen.poll() is None and not (realtime and sim_done(sim.log)):
             for p in (record, driver, commander):
                 if p.popen.poll() is not None and not (p is commander and p.popen.returncode == 0):
                     raise ExperimentError(f'{p.name} exited ({p.popen.returncode}) during the '
@@ -283,7 +283,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
             res.error = f'report failed: {type(e).__name__}: {e}'
             return res
         problems = completion_problems(scenario, overrides, res.summary,
-                                       _watchdog_trips(sim.log))
+                                       sim_watchdog_trips(sim.log))
         res.error = '; '.join(problems)
     res.ok = not res.error
     with open(os.path.join(out_dir, 'experiment.json'), 'w') as f:
@@ -325,7 +325,7 @@ def completion_problems(scenario, overrides: dict, summary: dict, watchdog_trips
     return problems
 
 
-def _sim_done(sim_log: str) -> bool:
+def sim_done(sim_log: str) -> bool:
     """The sim has logged the end of its run ('done: N steps ...')."""
     try:
         with open(sim_log, 'rb') as f:
@@ -334,7 +334,7 @@ def _sim_done(sim_log: str) -> bool:
         return False
 
 
-def _watchdog_trips(sim_log: str) -> int:
+def sim_watchdog_trips(sim_log: str) -> int:
     """The watchdog trips of the sim's summary line ('watchdog trips N'); -1 if absent."""
     import re
     try:

@@ -208,20 +208,13 @@ class SimNode(Node):
     def wait_for_first_effort(self, timeout=60.0) -> bool:
         """Block until an effort arrives (taken and dropped: sample 0 has not been sent, so it
         answers nothing); then settle as wait_for_subscribers does. False on timeout or stop."""
-        deadline = time.monotonic() + timeout
-        while not self.stop.is_set():
-            if take(self.sub_effort) is not None:
-                while take(self.sub_effort) is not None:
-                    pass
-                self.stop.wait(WAIT_FOR_SETTLE_S)
-                return True
-            rem = deadline - time.monotonic()
-            if rem <= 0.0:
+        if self._wait_effort(None, timeout) is None:      # taken: the newest, all drained
+            if not self.stop.is_set():
                 self.error_text = ('timed out waiting for an effort on dsdm/hw/effort: is a '
                                    'realtime driver running in this namespace?')
-                return False
-            self.waiter.wait(int(min(rem, 0.1) * 1e9))
-        return False
+            return False
+        self.stop.wait(WAIT_FOR_SETTLE_S)
+        return True
 
     def _on_params(self, values):
         self.values = values
@@ -360,10 +353,7 @@ class SimNode(Node):
     def _realtime(self):
         from dsdm_driver import rt
         from dsdm_driver.pacing import DeadlineLoop
-        rt.freeze_heap()
-        problems = rt.apply_to_this_thread(self.sp.rt_priority, set(), False)
-        if not problems:     # the threads the loop depends on (rt.raise_process_threads)
-            problems = rt.raise_process_threads(self.sp.rt_priority, set())[1]
+        problems = rt.go_realtime(self.sp.rt_priority, set(), False)
         if problems:
             self.get_logger().warning('real-time scheduling: ' + '; '.join(problems))
         core = self.core

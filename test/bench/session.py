@@ -30,13 +30,14 @@ import json
 import math
 import os
 import random
-import re
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 
+from dsdm_driver.conversions import set_stamp_ns
+from dsdm_sim_node.experiment import sim_watchdog_trips
 from tools import processes as P
 from tools.processes import executable as _exe
 
@@ -106,8 +107,7 @@ class _Monitor:
         t = time.monotonic() - self.t0
         hf, hs = MODE_CYCLE_S
         mode = 2 if t % (hf + hs) < hf else 1
-        ns = time.time_ns()
-        self.cmd.header.stamp.sec, self.cmd.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        set_stamp_ns(self.cmd.header.stamp, time.time_ns())
         self.cmd.mode = mode
         self.cmd.torque = TORQUES[mode] * (1.0 if int(t) % 2 == 0 else -1.0)
         self.pub.publish(self.cmd)
@@ -255,9 +255,7 @@ def run_session(minutes: float = 10.0, churn: int = 50, record_every: float = 12
             base.kill()
         if own_init:
             rclpy.try_shutdown()
-    sim_log = open(os.path.join(logs, 'sim.log'), errors='replace').read()
-    m = re.search(r'watchdog trips (\d+)', sim_log)
-    trips = int(m.group(1)) if m else -1
+    trips = sim_watchdog_trips(os.path.join(logs, 'sim.log'))
     say(f'watchdog check: the realtime sim SIGKILLed {kills} times (feedback_timeout '
         f'{1e3 * defaults.feedback_timeout:g} ms)')
     try:

@@ -133,8 +133,9 @@ PHASE_DISABLED = 0
 
 
 def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir: str = '.',
-                 verbose: bool = True) -> dict:
-    """feedback_timeout: None = the parameter file's default (nothing overridden)."""
+                 verbose: bool = True, rt_priority: int | None = None) -> dict:
+    """feedback_timeout: None = the parameter file's default (nothing overridden);
+    rt_priority: the driver's and the sim's SCHED_FIFO priority (None: the file's)."""
     from dsdm_driver.params import load_defaults
     defaults = load_defaults()[1]
     timeout_args = []
@@ -145,11 +146,14 @@ def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir:
         timeout_args = ['-p', f'driver.feedback_timeout:={feedback_timeout}', '-p',
                         f'driver.feedback_wall_timeout:='
                         f'{max(feedback_timeout, defaults.feedback_wall_timeout)}']
+    rt = ([] if rt_priority is None else ['-p', f'driver.rt_priority:={rt_priority}'])
+    timeout_args += rt
     os.makedirs(logdir, exist_ok=True)
     ns = f'/bench_wd_{os.getpid()}'
     ros = ['--ros-args', '-r', f'__ns:={ns}']
     sim_args = [_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
-                '-p', 'sim.effort_timeout:=10.0']
+                '-p', 'sim.effort_timeout:=10.0',
+                *([] if rt_priority is None else ['-p', f'sim.rt_priority:={rt_priority}'])]
     drv = _start([_exe('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
                   '-p', 'driver.auto_downshift_on_contact:=false', *timeout_args],
                  os.path.join(logdir, 'watchdog_driver.log'))
@@ -196,14 +200,14 @@ def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir:
                 raise RuntimeError('no FAULT within 10 s of the kill')
             # the probe's topics arrive in their own order (it may lag under real-time
             # threads): wait for the fail-safe effort itself
-            failsafe, end = None, time.monotonic() + 5.0
-            while failsafe is None and time.monotonic() < end:
-                time.sleep(0.05)
-                fb, eff, st = probe.snapshot()
-                last_fb = fb[-1][0]
-                failsafe = next((e for e in eff[n_eff:] if e[0] > last_fb and not e[1]), None)
-            if failsafe is None:
+            def failsafe_effort():
+                fb, eff, _ = probe.snapshot()
+                return next((e for e in eff[n_eff:] if e[0] > fb[-1][0] and not e[1]), None)
+            if not _wait(lambda: failsafe_effort() is not None, 5.0, 0.05):
                 raise RuntimeError('FAULT without a fail-safe effort (5 s)')
+            fb, _, st = probe.snapshot()       # the sim is dead: no newer feedback comes
+            last_fb = fb[-1][0]
+            failsafe = failsafe_effort()
             fault = next(x[2] for x in st[n_st:] if x[1] == PHASE_FAULT)
             m = re.search(r'no feedback for ([0-9.]+) ms', fault)
             if not m:
@@ -250,13 +254,16 @@ def main(argv=None) -> int:
     ap.add_argument('--feedback-timeout', type=float, default=None, metavar='S',
                     help="the driver's driver.feedback_timeout [s] (default: the parameter "
                          "file's)")
+    ap.add_argument('--rt-priority', type=int, default=None, metavar='P',
+                    help="driver.rt_priority and sim.rt_priority (default: the file's; 0 = "
+                         "the normal scheduler)")
     ap.add_argument('--logdir', default='.', help='where the node logs go')
     a = ap.parse_args(argv)
     if a.kills < 1 or (a.feedback_timeout is not None and
                            not 0.002 <= a.feedback_timeout <= 10.0):
         ap.error('--kills >= 1 and 0.002 <= --feedback-timeout <= 10 s')
     try:
-        r = run_watchdog(a.kills, a.feedback_timeout, a.logdir)
+        r = run_watchdog(a.kills, a.feedback_timeout, a.logdir, rt_priority=a.rt_priority)
     except (RuntimeError, OSError, subprocess.SubprocessError) as e:
         print(f'[watchdog] FAILED: {e}', file=sys.stderr)
         return 1
