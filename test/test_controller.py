@@ -453,6 +453,29 @@ def test_brake_timeouts_run_on_the_drive_clock():
     assert c.counters.faults == 0
 
 
+def test_torque_residual_waits_while_the_drive_has_not_applied_the_efforts():
+    """The M1/M2 torque residual compares commanded with observed torques: while the drive's
+    applied effort (effort_sequence) lags its samples by more than EFFORT_LAG_MAX (an effort
+    stalled in DDS), its window restarts with every sample instead of judging the wrong torques."""
+    c = ctrl(pacing='realtime')
+    s = Script(c, w1=20.0)
+    s.stamp, s.applied = 100.0, -1
+    s.command(0.01, HS)
+    for _ in range(5):
+        s.applied = s.seq - 1                   # the drive applies each answer at once
+        s.step()
+    assert c.residual._n >= 4                   # the window fills
+    for i in range(50):                         # the efforts stall: applied stays behind
+        assert s.step().phase == C.PHASE_HIGH_SPEED
+        assert i < 1 or c.residual._n <= 1      # (a lag of EFFORT_LAG_MAX is normal)
+    assert c.counters.faults == 0
+    s.applied = s.seq - 1                       # flowing again: the window fills again
+    s.step()
+    s.applied = s.seq - 1
+    s.step()
+    assert c.residual._n >= 2
+
+
 def test_duplicate_and_out_of_order_feedback():
     c = ctrl()
     assert c.set_feedback(0.0, 0, 0, 0, 0, False, True, True, 5) == C.FEEDBACK_ACCEPTED

@@ -148,6 +148,11 @@ class ControllerOutput:
         self.torque_residual = nan
 
 
+# [samples] how far the drive's applied effort (ActuatorFeedback.effort_sequence) may lag the
+# sample it reports: lockstep answers sample k before k+1 (lag 1), realtime by k+2
+EFFORT_LAG_MAX = 2
+
+
 class ShiftController:
     """The seed's actuator-level controller for one DSDM (see the module docstring)."""
 
@@ -253,6 +258,10 @@ class ShiftController:
         feed the brake timers (phase_machine.DriveClock)."""
         self._set_now(t)
         mon = self.monitor
+        if effort_sequence is not None and sequence - effort_sequence > EFFORT_LAG_MAX:
+            # the drive is not applying what this controller commanded (an effort stalled in
+            # DDS, or none yet): the torque residual would compare the wrong torques
+            self.residual.reset()
         status = mon.accept(self.machine.phase, t, m1_position, m1_velocity, m2_position,
                             m2_velocity, brake_engaged, brake_sensed, drive_enabled, sequence)
         if status == FEEDBACK_ACCEPTED or mon.held_sample:
