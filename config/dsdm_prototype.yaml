@@ -103,6 +103,12 @@
       prototype_current_limit: 8.0   # [A] saturation of each commanded current (8 A drives)
       joint_name: "dsdm_joint"       # sensor_msgs/JointState name of the output joint
       joint_state_rate: 100.0        # [Hz] joint_states publication rate (<= control_rate)
+      state_rate: 1000.0             # [Hz] dsdm/state publication rate (>= control_rate: every cycle)
+      # the ros2_control path (README, "ros2_control"): JointStateTopicSystem's topics
+      ros2_control_commands_topic: "robot_joint_commands"   # [topic] "" = off
+      ros2_control_states_topic: "robot_joint_states"       # [topic] "" = off
+      ros2_control_states_rate: 1000.0   # [Hz] (>= control_rate: every cycle)
+      estop_all_joints: false        # [bool] several actuators: one joint's fault faults all
       # real-time scheduling, realtime pacing only (README, "Real-time scheduling"):
       rt_priority: 50                # [-] SCHED_FIFO priority of the control + sender threads,
                                      # 0 = normal scheduler (ros2_control's default is 50)

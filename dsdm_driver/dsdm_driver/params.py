@@ -35,7 +35,8 @@ __all__ = [
     'read_parameter_file', 'load_parameter_file', 'default_parameter_file', 'validate_value',
     'validate_set', 'plant_params', 'driver_params', 'load_defaults', 'NodeSection',
     'parse_parameter_file', 'node_name_regex', 'node_pattern_error', 'section_matches',
-    'matching_sections', 'PARAMS_KEY',
+    'matching_sections', 'PARAMS_KEY', 'ACTUATORS_KEY', 'LOOP_KEYS', 'check_actuator_names',
+    'joint_key', 'split_joint_values', 'joint_parameter_sets',
 ]
 
 
@@ -233,9 +234,25 @@ SPECS: tuple[ParamSpec, ...] = (
     _f('driver.prototype_current_limit', 'A', 'prototype law: saturation of each commanded '
        'current (authors: 8 A); the torques stay within m1/m2_torque_limit anyway', 0.0, 1e4,
        low_open=True, runtime=True),
-    _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint'),
+    _s('driver.joint_name', 'sensor_msgs/JointState name of the output joint (a driver with '
+       'actuators names each joint after its actuator instead)'),
     _f('driver.joint_state_rate', 'Hz', 'joint_states publication rate', 0.0, 10000.0,
        low_open=True),
+    _f('driver.state_rate', 'Hz', 'dsdm/state publication rate (>= control_rate: every cycle, '
+       'what bags and plots want; lower it to save CPU on a many-joint robot)', 0.0, 10000.0,
+       low_open=True),
+    # the ros2_control path (issue 13): the topic-based hardware interface's two topics
+    _s('driver.ros2_control_commands_topic', 'sensor_msgs/JointState commands as '
+       'joint_state_topic_hardware_interface/JointStateTopicSystem publishes them (effort '
+       '[N*m] at the output per joint, <joint>_mode position = desired mode); "" = off'),
+    _s('driver.ros2_control_states_topic', 'sensor_msgs/JointState states for that plugin '
+       '(output position / velocity / effort per joint, <joint>_mode position = mode in '
+       'force); "" = off'),
+    _f('driver.ros2_control_states_rate', 'Hz', 'publication rate of the ros2_control states '
+       '(>= control_rate: every cycle; the plugin reads the newest at its controller_manager '
+       'rate)', 0.0, 10000.0, low_open=True),
+    _b('driver.estop_all_joints', 'several actuators: a fault of one joint faults every '
+       'other joint too (a robot-wide e-stop); false = each joint on its own'),
     # real-time scheduling of the control and sender threads (realtime pacing; rt.py)
     _i('driver.rt_priority', '-', 'SCHED_FIFO priority of the control thread and its sender '
        'thread in realtime pacing (0 = the normal scheduler; ros2_control uses 50); applied '
@@ -306,6 +323,7 @@ def _cross_check(values: Mapping[str, Any]) -> None:
         lim, stall = f'driver.{m}_torque_limit', f'plant.{m}_stall_torque'
         if has(lim, stall) and values[lim] > values[stall] * (1 + 1e-9):
             raise ParameterError(f'{lim}: {values[lim]} N*m exceeds {stall} = {values[stall]} N*m')
+    # (driver.state_rate and ros2_control_states_rate at or above control_rate: every cycle)
     if has('driver.joint_state_rate', 'driver.control_rate') and \
             values['driver.joint_state_rate'] > values['driver.control_rate']:
         raise ParameterError('driver.joint_state_rate: must not exceed driver.control_rate')
@@ -416,7 +434,22 @@ class Schema:
 
         With `node_fqn` only the sections matching that node apply (ROS 2 rules; none matching
         is an error: this file is then the node's only source of values). An error names the
-        file, the section the offending key came from, and the key."""
+        file, the section the offending key came from, and the key. A per-joint key
+        (`shoulder.plant.r1`) is refused here: it belongs to a node with `actuators`
+        (load_joints)."""
+        actuators, values = self.load_joints(path, sections, overrides, node_fqn)
+        if actuators:
+            raise ParameterError(f'{path}: {ACTUATORS_KEY} {list(actuators)}: a file for '
+                                 'several actuators; this tool or node takes one')
+        return values['']
+
+    def load_joints(self, path: str, sections: Iterable[str],
+                    overrides: Optional[Mapping[str, Any]] = None,
+                    node_fqn: Optional[str] = None, loop_keys: Optional[Iterable[str]] = None):
+        """(actuators, {joint: validated values}) of `path` (rules and errors as load_file).
+        No `actuators` parameter: ((), {'': values}), exactly one unnamed actuator; otherwise
+        every joint's values (joint_parameter_sets)."""
+        sections = tuple(sections)
         origin: dict[str, str] = {}
         flat = read_parameter_file(path, node_fqn, origin)
         if overrides:
@@ -424,12 +457,18 @@ class Schema:
             for name in overrides:
                 origin.pop(name, None)
         try:
-            return self.validate_set(flat, sections)
+            actuators = check_actuator_names(flat.get(ACTUATORS_KEY))
+            if not actuators:
+                split_joint_values(flat, (), tuple(self.sections))   # no stray joint keys
+                return (), {'': self.validate_set(flat, sections)}
+            return actuators, joint_parameter_sets(self, flat, sections, actuators,
+                                                   LOOP_KEYS if loop_keys is None else loop_keys,
+                                                   origin)
         except ParameterError as e:
             key = str(e).split(':', 1)[0]
             if key in origin:
                 raise ParameterError(f"{path}: section '{origin[key]}': {e}") from None
-            if node_fqn is not None:
+            if node_fqn is not None and not str(e).startswith('section '):
                 applied = ', '.join(repr(p) for p in dict.fromkeys(origin.values()))
                 raise ParameterError(f'{path}: {e} (sections applied to {node_fqn}: '
                                      f'{applied or "none with parameters"})') from None
@@ -654,6 +693,103 @@ def read_parameter_file(path: str, node_fqn: Optional[str] = None,
         if origin is not None:
             origin.update(dict.fromkeys(sec.values, sec.pattern))
     return flat
+
+
+# ------------------------------------------------------------------------------------------
+# Several actuators per node (issue 13)
+
+ACTUATORS_KEY = 'actuators'       # string array: the joints one node hosts ([] = one, unnamed)
+_JOINT_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*\Z')
+# loop-wide keys: one loop serves every actuator of a node, so a joint may not differ in them
+LOOP_KEYS = ('driver.control_rate', 'driver.pacing', 'driver.autostart', 'driver.rt_priority',
+             'driver.cpu_affinity', 'driver.lock_memory', 'driver.feedback_wall_timeout',
+             'driver.ros2_control_commands_topic', 'driver.ros2_control_states_topic',
+             'driver.ros2_control_states_rate', 'driver.estop_all_joints')
+
+
+def check_actuator_names(names: Any) -> tuple[str, ...]:
+    """The `actuators` parameter as a tuple of names; ParameterError naming the bad one (each a
+    ROS name token, unique, and not a section name such as plant/driver/sim)."""
+    if names is None or names == '' or names == []:
+        return ()
+    if isinstance(names, str) or not all(isinstance(n, str) for n in names):
+        raise ParameterError(f'{ACTUATORS_KEY}: expected a list of joint names, got {names!r}')
+    seen = set()
+    for n in names:
+        if not _JOINT_NAME.match(n):
+            raise ParameterError(f"{ACTUATORS_KEY}: '{n}' is not a valid joint name (letters, "
+                                 'digits and _, starting with a letter)')
+        if n in ('plant', 'driver', 'sim'):
+            raise ParameterError(f"{ACTUATORS_KEY}: '{n}' is a parameter section, not a joint "
+                                 'name')
+        if n in seen:
+            raise ParameterError(f"{ACTUATORS_KEY}: '{n}' appears twice")
+        seen.add(n)
+    return tuple(names)
+
+
+def joint_key(name: str, known_sections: Iterable[str]) -> Optional[tuple[str, str]]:
+    """('shoulder', 'plant.r1') for 'shoulder.plant.r1' when plant is a known section, else
+    None (an unprefixed or unrelated key)."""
+    parts = name.split('.', 2)
+    if len(parts) == 3 and parts[1] in tuple(known_sections) and parts[0] not in known_sections:
+        return parts[0], f'{parts[1]}.{parts[2]}'
+    return None
+
+
+def split_joint_values(flat: Mapping[str, Any], actuators: Iterable[str],
+                       known_sections: Iterable[str] = ('plant', 'driver', 'sim')):
+    """(shared, {joint: {name: value}}): the unprefixed values (every joint's defaults) and each
+    joint's own `<joint>.<section>.<key>` values. A prefix that is not one of `actuators` is a
+    ParameterError naming the key (a typo'd joint would otherwise be ignored)."""
+    actuators = tuple(actuators)
+    known = tuple(known_sections)
+    shared: dict[str, Any] = {}
+    own: dict[str, dict[str, Any]] = {j: {} for j in actuators}
+    for name, value in flat.items():
+        jk = joint_key(name, known)
+        if jk is None:
+            shared[name] = value
+            continue
+        joint, key = jk
+        if joint not in own:
+            have = ', '.join(actuators) if actuators else 'none: the parameter is empty'
+            raise ParameterError(f"{name}: '{joint}' is not one of the {ACTUATORS_KEY} "
+                                 f'({have})')
+        own[joint][key] = value
+    return shared, own
+
+
+def joint_parameter_sets(schema: 'Schema', flat: Mapping[str, Any], sections: Iterable[str],
+                         actuators: Iterable[str], loop_keys: Iterable[str] = LOOP_KEYS,
+                         origin: Optional[Mapping[str, str]] = None) -> dict[str, dict]:
+    """{joint: validated values of `sections`} for the `actuators` of one node: the unprefixed
+    values of `flat` are every joint's defaults, `<joint>.<key>` overrides them for that joint.
+    A loop-wide key (`loop_keys`: one loop serves every joint) given per joint with another
+    value, an unknown or bad per-joint key, or a joint not in `actuators` is a ParameterError
+    naming the prefixed key (and, with `origin` {name: section}, the file's section)."""
+    sections = tuple(sections)
+    shared, own = split_joint_values(flat, actuators, tuple(schema.sections))
+    out: dict[str, dict] = {}
+    for joint, values in own.items():
+        merged = dict(shared)
+        merged.update(values)
+        try:
+            for key in loop_keys:
+                if key in values and key.split('.', 1)[0] in sections and \
+                        values[key] != shared.get(key, values[key]):
+                    raise ParameterError(
+                        f'{key}: one loop serves every actuator of this node: set {key}, not '
+                        f'per joint')
+            out[joint] = schema.validate_set(merged, sections)
+        except ParameterError as e:
+            key = str(e).split(':', 1)[0]
+            if key in values:
+                name = f'{joint}.{key}'
+                where = f"section '{origin[name]}': " if origin and name in origin else ''
+                raise ParameterError(f'{where}{name}{str(e)[len(key):]}') from None
+            raise ParameterError(f'joint {joint}: {e}') from None
+    return out
 
 
 def default_parameter_file() -> str:

@@ -36,8 +36,10 @@ _TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_IN
           bool: ParameterType.PARAMETER_BOOL, str: ParameterType.PARAMETER_STRING}
 
 
-def descriptor(spec) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=spec.name, type=_TYPES[spec.kind],
+def descriptor(spec, name: Optional[str] = None) -> ParameterDescriptor:
+    """The ROS descriptor of a spec (`name`: the declared name when it differs, e.g. a joint's
+    'elbow.plant.r1')."""
+    d = ParameterDescriptor(name=name or spec.name, type=_TYPES[spec.kind],
                             description=spec.describe(), read_only=not spec.runtime,
                             dynamic_typing=spec.kind is float)
     # ROS ranges are closed; open lower bounds are enforced by the validator instead.

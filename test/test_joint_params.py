@@ -1,0 +1,98 @@
+"""Per-joint parameters of a node with several actuators (issue 13), pure (no rclpy): the
+unprefixed values are every joint's defaults, `<joint>.<section>.<key>` overrides them for that
+joint, loop-wide keys cannot differ, and every mistake names the prefixed key."""
+import pytest
+
+from dsdm_driver import params as P
+
+SECTIONS = ('plant', 'driver')
+BASE = P.read_parameter_file(P.default_parameter_file())
+
+
+def _sets(extra: dict, actuators=('shoulder', 'elbow', 'wrist')):
+    flat = dict(BASE, actuators=list(actuators), **extra)
+    return P.joint_parameter_sets(P.SCHEMA, flat, SECTIONS, actuators)
+
+
+def test_each_joint_gets_the_defaults_and_its_own_overrides():
+    got = _sets({'elbow.plant.r1': 30.0, 'wrist.driver.w_eps': 12.0})
+    assert list(got) == ['shoulder', 'elbow', 'wrist']
+    assert [got[j]['plant.r1'] for j in got] == [BASE['plant.r1'], 30.0, BASE['plant.r1']]
+    assert [got[j]['driver.w_eps'] for j in got] == [BASE['driver.w_eps']] * 2 + [12.0]
+    # each is a complete, validated set: typed views build
+    assert P.plant_params(got['elbow']).r1 == 30.0
+    assert P.driver_params(got['shoulder']).control_rate == BASE['driver.control_rate']
+
+
+@pytest.mark.parametrize('key, value, words', [
+    ('elbw.plant.r1', 30.0, ("elbw.plant.r1", "'elbw' is not one of the actuators")),
+    ('elbow.plant.typo', 1.0, ('elbow.plant.typo', 'unknown parameter')),
+    ('elbow.plant.r1', -1.0, ('elbow.plant.r1', 'out of range')),
+    ('elbow.driver.control_rate', 500.0, ('elbow.driver.control_rate', 'one loop serves')),
+    ('wrist.driver.pacing', 'feedback', ('wrist.driver.pacing', 'one loop serves')),
+])
+def test_mistakes_name_the_prefixed_key(key, value, words):
+    with pytest.raises(P.ParameterError) as e:
+        _sets({key: value})
+    for w in words:
+        assert w in str(e.value), str(e.value)
+
+
+def test_a_loop_key_given_per_joint_with_the_same_value_is_accepted():
+    got = _sets({'elbow.driver.control_rate': BASE['driver.control_rate']})
+    assert got['elbow']['driver.control_rate'] == BASE['driver.control_rate']
+
+
+def test_a_cross_check_failing_for_one_joint_names_the_joint():
+    # r1 must stay below r2: elbow's own r1 above the shared r2
+    with pytest.raises(P.ParameterError) as e:
+        _sets({'elbow.plant.r1': BASE['plant.r2'] + 1.0})
+    assert 'elbow' in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize('names, words', [
+    ('shoulder', 'expected a list'), (['a', 'a'], "'a' appears twice"),
+    (['plant'], 'a parameter section'), (['1st'], 'not a valid joint name'),
+    (['a-b'], 'not a valid joint name')])
+def test_bad_actuator_lists_are_refused(names, words):
+    with pytest.raises(P.ParameterError) as e:
+        P.check_actuator_names(names)
+    assert words in str(e.value) and 'actuators' in str(e.value)
+
+
+def test_no_actuators_is_one_unnamed_joint_and_refuses_joint_keys(tmp_path):
+    assert P.check_actuator_names(None) == () and P.check_actuator_names([]) == ()
+    path = P.default_parameter_file()
+    acts, values = P.SCHEMA.load_joints(path, SECTIONS)
+    assert acts == () and list(values) == [''] and \
+        values[''] == P.SCHEMA.load_file(path, SECTIONS)
+    with pytest.raises(P.ParameterError) as e:
+        P.SCHEMA.load_file(path, SECTIONS, overrides={'elbow.plant.r1': 30.0})
+    assert "elbow.plant.r1: 'elbow' is not one of the actuators" in str(e.value)
+
+
+def test_a_robot_file_with_node_sections(tmp_path):
+    robot = tmp_path / 'robot.yaml'
+    robot.write_text(open(P.default_parameter_file()).read() + '''
+/arm/dsdm_driver:
+  ros__parameters:
+    actuators: [shoulder, elbow]
+    elbow:
+      plant:
+        r1: 30.0
+/other/dsdm_driver:
+  ros__parameters:
+    driver:
+      w_eps: 12.0
+''')
+    acts, got = P.SCHEMA.load_joints(str(robot), SECTIONS, node_fqn='/arm/dsdm_driver')
+    assert acts == ('shoulder', 'elbow') and got['elbow']['plant.r1'] == 30.0
+    assert got['shoulder']['driver.w_eps'] == BASE['driver.w_eps']     # /other's not applied
+    acts, got = P.SCHEMA.load_joints(str(robot), SECTIONS, node_fqn='/other/dsdm_driver')
+    assert acts == () and got['']['driver.w_eps'] == 12.0
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(robot.read_text().replace('    elbow:\n      plant:',
+                                             '    elbw:\n      plant:'))
+    with pytest.raises(P.ParameterError) as e:
+        P.SCHEMA.load_joints(str(bad), SECTIONS, node_fqn='/arm/dsdm_driver')
+    assert "section '/arm/dsdm_driver'" in str(e.value) and 'elbw.plant.r1' in str(e.value)
