@@ -3,6 +3,10 @@ the section only dsdm_sim_node reads. No ROS imports.
 
 `SCHEMA` validates plant.*, driver.* and sim.* (the experiment runner passes driver overrides
 through it); the sim node itself reads SECTIONS = ('plant', 'sim').
+
+Several actuators per node (issue 13): a sim node with `actuators: [a, b]` gives each joint the
+unprefixed values overlaid with its own `<joint>.plant.*` / `<joint>.sim.*` (params.load_joints);
+SIM_LOOP_KEYS are the keys one loop serves for every joint, so they may not differ per joint.
 """
 from __future__ import annotations
 
@@ -16,9 +20,14 @@ from dsdm_driver.params import str_param as _s
 
 from .faults import FAULT_TYPES, MOTORS
 
-__all__ = ['SimParams', 'SIM_SPECS', 'SCHEMA', 'SECTIONS', 'sim_params', 'load_defaults']
+__all__ = ['SimParams', 'SIM_SPECS', 'SCHEMA', 'SECTIONS', 'SIM_LOOP_KEYS', 'sim_params',
+           'load_defaults']
 
 SECTIONS = ('plant', 'sim')
+# one loop (lockstep or DeadlineLoop), one /clock and one thread serve every joint of a node:
+# these are the same for all of them (sim.substeps, the plant and the rest may differ per joint)
+SIM_LOOP_KEYS = ('sim.pacing', 'sim.rate', 'sim.publish_clock', 'sim.rt_priority',
+                 'sim.lockstep_timeout')
 
 SIM_SPECS = (
     _s('sim.pacing', 'realtime: 1 kHz on absolute deadlines; lockstep: wait for each answer',
