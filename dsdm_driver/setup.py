@@ -13,6 +13,9 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter set lives once, in the repository's top-level config/ (symlinked here).
         ('share/' + package_name + '/config', sorted(glob.glob('config/*.yaml'))),
+        # the ros2_control example (README, "ros2_control"): URDF/xacro and controllers
+        ('share/' + package_name + '/config/ros2_control',
+         sorted(glob.glob('config/ros2_control/*'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

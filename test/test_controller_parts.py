@@ -15,7 +15,8 @@ from dsdm_driver.command_filter import (COMMAND_ACCEPTED, COMMAND_SUPERSEDED, Co
 from dsdm_driver.contact import ContactDetector
 from dsdm_driver.counters import COUNTERS, Counters
 from dsdm_driver.feedback_monitor import (FEEDBACK_ACCEPTED, FEEDBACK_DUPLICATE,
-                                          FEEDBACK_REJECTED, REORDER_WINDOW, FeedbackMonitor)
+                                          FEEDBACK_REJECTED, REORDER_WINDOW, FeedbackMonitor,
+                                          drive_lost_its_driver)
 from dsdm_driver.model import DsdmModel
 from dsdm_driver.phase_machine import TRANSITIONS, PhaseMachine, ShiftRequest
 from dsdm_driver.residual import TorqueResidual
@@ -114,6 +115,24 @@ def test_monitor_sequence_duplicate_late_gap_restart():
     assert g.faults.codes == [K.FAULT_DRIVE_RESTARTED] and g.counters.feedback_restarts == 1
     assert not g.m.estimated                            # the estimators start from scratch
 
+
+
+def test_restart_rule_fires_only_for_a_drive_another_driver_answered():
+    """The first sample: disabled + moving after another driver's answers (effort_sequence > 0)
+    is a tripped watchdog; a drive that applied nothing (-1) or only a starting driver's
+    pre-feedback efforts (feedback_sequence 0, torque off: realtime start-up) is taken over."""
+    w1, w2 = 0.0, 400.0                               # [rad/s] M2 turns the output
+    w_o = M.output_velocity(w1, w2)
+    assert abs(w_o) > max(DP.contact_min_speed, 0.05)             # the plant moves
+    lost, got = drive_lost_its_driver(M, DP, w1, w2, False, 1234)
+    assert lost
+    np.testing.assert_allclose(got, w_o)
+    for seq in (-1, 0):
+        assert not drive_lost_its_driver(M, DP, w1, w2, False, seq)[0]
+    assert not drive_lost_its_driver(M, DP, w1, w2, True, 1234)[0]       # enabled: answered
+    assert not drive_lost_its_driver(M, DP, 0.0, 0.0, False, 1234)[0]    # at rest: cold start
+    assert drive_lost_its_driver(M, DP, DP.w_eps * 2, 0.0, False, 7)[0]  # M1 still turning
+    assert not drive_lost_its_driver(M, DP, NAN, NAN, False, 7)[0]       # nothing readable
 
 
 def test_monitor_rejects_holds_and_rebases_encoder_jumps():

@@ -1,4 +1,5 @@
-"""The driver's control loop: one thread that owns the ShiftController (ROS I/O, no Node).
+"""The driver's control loop: one thread that owns the ShiftControllers of every actuator of
+the driver (joint_channel.JointChannel each; ROS I/O, no Node).
 
 Pacing (driver.pacing):
   realtime  phase-locked to the drive (pacing.PhaseLock): a cycle runs when the drive's
@@ -13,6 +14,13 @@ Pacing (driver.pacing):
   feedback  one control step per feedback message (lockstep with the sim), the controller clock
             is the feedback stamp; no feedback for driver.feedback_wall_timeout (wall) ->
             FAULT. The messages go out in line (the sim waits for them).
+Several actuators (issue 13): one loop serves them all. Realtime: a cycle runs when every
+joint's drive has sent its sample (one sim process, or drives on one bus, send them together),
+or on the fallback deadline with the samples there are, and steps every controller; one sender
+thread carries every joint's messages. Feedback pacing: each joint's controller steps on its own
+drive's samples (the lockstep sim waits for every joint's answer), each with its own wall-clock
+watchdog. A fault stays in its joint unless driver.estop_all_joints is set: then a fault of any
+joint faults every other one (its fail-safe reaction), a robot-wide e-stop.
 Subscriptions are taken without an executor (ros_io.PolledCallbackGroup). What services and
 parameter changes ask for arrives through a Handoff (handoff.py) and is applied at the start of
 a cycle, in this thread. Nothing is logged per cycle: rejected input is counted and warned
@@ -20,60 +28,74 @@ about at most once per second; a fault is logged once, when it latches.
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
 
 import rclpy
 
 from . import conversions as cv
-from .constants import FAULT_NAMES, PHASE_DISABLED, PHASE_FAULT, REACTION_M2_HOLDS
-from .controller import COMMAND_MAX_LEAD, FEEDBACK_DUPLICATE, FEEDBACK_REJECTED
-from .cycle_output import CycleOutput
+from .constants import FAULT_NAMES, FAULT_ROBOT_ESTOP, PHASE_DISABLED, PHASE_FAULT
+from .controller import FEEDBACK_DUPLICATE, FEEDBACK_REJECTED
 from . import rt
+from .joint_channel import WARN_PERIOD_S, bad_input_report
 from .pacing import LoopStats, PhaseLock
-from .ros_io import Waiter, name_os_thread, take_all, take_latest
+from .ros2_control_io import Ros2ControlIO
+from .ros_io import OutputSender, Waiter, name_os_thread, take_latest
 
-__all__ = ['ControlLoop', 'WARN_PERIOD_S', 'TRANSITION_WAIT_S']
+__all__ = ['ControlLoop', 'WARN_PERIOD_S', 'TRANSITION_WAIT_S', 'bad_input_report']
 
-WARN_PERIOD_S = 1.0        # throttle of the bad-input warnings
 TRANSITION_WAIT_S = 0.2    # how long a transition waits for the loop to publish the fail-safe
 
 
 class ControlLoop:
     """The loop of one configured driver (module doc).
 
-    node: the DriverNode (its context, clock and logger); ctrl: the ShiftController, used by
-    this thread only once started; pubs/subs: the effort, state and joint_states publishers and
-    the command and feedback subscriptions; handoff: the executor's requests; active():
-    lifecycle active; torque_enabled: ~/enable (the restart rule may turn it off here)."""
+    node: the DriverNode (its context, clock and logger); channels: the JointChannels (their
+    controllers used by this thread only once started); drv: the loop-wide driver parameters
+    (pacing, rate, scheduling: the same for every joint); guard: wakes the loop for requests;
+    active(): lifecycle active."""
 
-    def __init__(self, node, ctrl, drv, handoff, effort_pub, state_pub, joint_pub, cmd_sub,
-                 fb_sub, guard, active, torque_enabled: bool):
+    def __init__(self, node, channels, drv, guard, active, estop_all: bool = False,
+                 polled=None):
         self.node = node
-        self.ctrl = ctrl
+        self.channels = list(channels)
         self.drv = drv
-        self.handoff = handoff
-        self.cmd_sub, self.fb_sub = cmd_sub, fb_sub
         self.guard = guard
         self.active = active
-        self.torque_enabled = torque_enabled
+        self.estop_all = estop_all and len(self.channels) > 1
         self.use_sim_time = bool(node.get_parameter('use_sim_time').value)
         self.stats = LoopStats(4096)
-        self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub,
-                                  drv.pacing == 'realtime', self._on_slow_publish,
-                                  self._sender_scheduling)
-        self._cmds = []
-        self.samples = 0                   # feedback samples decoded
-        self.drive_answers = False         # the newest sample says the drive applies our efforts
-        self._first_feedback = True        # the restart rule is checked once
-        self._warn_t = -math.inf
-        self._warned = (0, 0)
-        self._faults_logged = 0
+        self.sender = (OutputSender(self.channels[0].effort_pub, on_slow=self._on_slow_publish,
+                                    thread_setup=self._sender_scheduling)
+                       if drv.pacing == 'realtime' else None)
+        for ch in self.channels:
+            ch.output.sender = self.sender
+        # the ros2_control topics (ros2_control_io.py), when either is configured
+        self.ros2c = None
+        if drv.ros2_control_commands_topic or drv.ros2_control_states_topic:
+            self.ros2c = Ros2ControlIO(node, self.channels, drv, polled, self.sender)
+        self._faults_seen = 0
         self._running = False
         self._thread = None
         self.phase = None                  # realtime pacing: the PhaseLock (its counters)
         self.scheduling = 'normal (feedback pacing)'   # the control thread's policy, in words
+
+    # the first (or only) joint: what single-actuator callers and tests read
+    @property
+    def output(self):
+        return self.channels[0].output
+
+    @property
+    def torque_enabled(self) -> bool:
+        return self.channels[0].torque_enabled
+
+    @property
+    def samples(self) -> int:
+        return self.channels[0].samples
+
+    @property
+    def drive_answers(self) -> bool:
+        return self.channels[0].drive_answers
 
     # ---- the thread -------------------------------------------------------------------------
     def start(self) -> None:
@@ -95,7 +117,7 @@ class ControlLoop:
             self.guard.trigger()
         if self._thread is not None:
             self._thread.join(timeout)
-        return self.output.stop()
+        return self.sender.stop() if self.sender is not None else True
 
     def _guarded(self, target) -> None:
         name_os_thread(b'dsdm_control')     # visible in top -H, /proc/<pid>/task/*/comm
@@ -112,14 +134,19 @@ class ControlLoop:
 
     def failsafe_now(self) -> None:
         """Make sure a fail-safe effort goes out now (the loop's next cycle does it too)."""
-        self.output.failsafe_sent.clear()
+        outs = [ch.output for ch in self.channels]
+        for o in outs:
+            o.failsafe_sent.clear()
         if self.guard is not None:
             self.guard.trigger()
-        if not self.output.failsafe_sent.wait(TRANSITION_WAIT_S):
-            self.publish_failsafe()
+        for ch, o in zip(self.channels, outs):
+            if not o.failsafe_sent.wait(TRANSITION_WAIT_S):
+                ch.publish_failsafe(self._ros_now_ns())
 
     def publish_failsafe(self) -> None:
-        self.output.publish_failsafe(self._ros_now_ns())
+        now = self._ros_now_ns()
+        for ch in self.channels:
+            ch.publish_failsafe(now)
 
     def _ros_now_ns(self) -> int:
         if self.use_sim_time:
@@ -132,13 +159,34 @@ class ControlLoop:
             f'{topic}: one publish blocked in DDS for {1e3 * seconds:.0f} ms (a peer that died '
             f'holding a shared-memory port?); the control loop was not held up')
 
+    def _service_requests(self, t: float) -> None:
+        for ch in self.channels:
+            ch.service_requests(t)
+
+    def _spread_faults(self) -> None:
+        """driver.estop_all_joints: a new fault of one joint faults every other joint."""
+        n = 0
+        for ch in self.channels:
+            n += ch.ctrl.counters.faults
+        if n == self._faults_seen:
+            return
+        first = next((ch for ch in self.channels if ch.ctrl.phase == PHASE_FAULT), None)
+        if first is not None:
+            o = first.ctrl.out
+            reason = (f'robot e-stop: joint {first.name} faulted '
+                      f'({FAULT_NAMES.get(o.fault_code, o.fault_code)})')
+            for ch in self.channels:
+                if ch.ctrl.phase not in (PHASE_FAULT, PHASE_DISABLED):
+                    ch.ctrl.fault(reason, FAULT_ROBOT_ESTOP)
+            n = sum(ch.ctrl.counters.faults for ch in self.channels)
+        self._faults_seen = n
+
     # ---- the two pacings --------------------------------------------------------------------
     def _run_realtime(self) -> None:
-        ctrl, stats, mono_ns = self.ctrl, self.stats, time.monotonic_ns
+        stats, mono_ns, chans, ros2c = self.stats, time.monotonic_ns, self.channels, self.ros2c
         self._apply_realtime_scheduling()
         lock = self.phase = PhaseLock(self.drv.control_rate)
-        waiter = Waiter(self.node.context, [self.fb_sub], self.guard)
-        fb_stamp_ns = 0
+        waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
         lock.start(mono_ns())
         while self._running:
             wait_ns = lock.timeout_ns(mono_ns())
@@ -146,30 +194,51 @@ class ControlLoop:
                 waiter.wait(wait_ns)
             if not self._running:
                 break
-            got, n = take_latest(self.fb_sub)
+            complete = True
+            for ch in chans:
+                got, n = take_latest(ch.fb_sub)
+                if got is not None:
+                    ch.pending, ch.pending_n = got, ch.pending_n + n
+                elif ch.pending is None:
+                    complete = False
             start_ns = mono_ns()
             t = start_ns * 1e-9
-            if got is None and lock.timeout_ns(start_ns):
-                # woken by a service request or a transition, not by the drive: serve it and
-                # wait on for the sample
+            if not complete and lock.timeout_ns(start_ns):
+                # woken by a service request, a transition or some joints' samples, not every
+                # joint's: serve the requests and wait on for the rest
                 self._service_requests(t)
                 continue
-            self.output.figures.overruns += lock.cycle(start_ns, n)
+            fresh = min(ch.pending_n for ch in chans) if complete else 0
+            missed = lock.cycle(start_ns, fresh)
             wall_ns = self._ros_now_ns()
-            self._service_requests(t)
-            self._take_commands(t, wall_ns * 1e-9 - t)
-            if got is not None:
-                fb = cv.unpack_feedback(got[0])
-                if fb is None:
-                    ctrl.count_rejected_feedback()
-                else:
-                    self._feedback(ctrl, t, fb)
-                    fb_stamp_ns = fb[0]
-            out = ctrl.step(t, self._enabled())
-            period = lock.last_period if lock.last_period == lock.last_period else 0.0
-            self._publish_cycle(out, wall_ns, fb_stamp_ns or wall_ns, period,
-                                (mono_ns() - start_ns) * 1e-9)
-            stats.add(period, (mono_ns() - start_ns) * 1e-9)
+            offset = wall_ns * 1e-9 - t
+            enable = self.active()
+            if ros2c is not None:
+                ros2c.take(t)
+            for ch in chans:
+                ch.output.figures.overruns += missed
+                k = ch.pending_n
+                ch.fresh[2 if k >= 2 else k] += 1
+                ch.service_requests(t)
+                ch.take_commands(t, offset)
+                got, ch.pending, ch.pending_n = ch.pending, None, 0
+                if got is not None:
+                    fb = cv.unpack_feedback(got[0])
+                    if fb is None:
+                        ch.ctrl.count_rejected_feedback()
+                    else:
+                        ch.feedback(t, fb)
+                        ch.fb_stamp_ns = fb[0]
+                out = ch.ctrl.step(t, ch.enabled(enable))
+                period = lock.last_period if lock.last_period == lock.last_period else 0.0
+                ch.publish_cycle(out, wall_ns, ch.fb_stamp_ns or wall_ns, period,
+                                 (mono_ns() - start_ns) * 1e-9)
+            if self.estop_all:
+                self._spread_faults()
+            if ros2c is not None:
+                ros2c.publish(wall_ns)
+            stats.add(lock.last_period if lock.last_period == lock.last_period else 0.0,
+                      (mono_ns() - start_ns) * 1e-9)
 
     def _sender_scheduling(self) -> None:
         # the sender thread carries the efforts: the control thread's scheduling, no memory
@@ -188,189 +257,90 @@ class ControlLoop:
             self.node.get_logger().warn('real-time scheduling: ' + '; '.join(problems))
 
     def _run_feedback(self) -> None:
-        ctrl, stats, mono_ns = self.ctrl, self.stats, time.monotonic_ns
-        waiter = Waiter(self.node.context, [self.fb_sub], self.guard)
-        last_fb_mono = mono_ns()
-        self._last_stamp = math.nan
-        self._last_stamp_ns = 0
+        mono_ns, chans = time.monotonic_ns, self.channels
+        waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
+        self._samples = [None] * len(chans)
+        now = mono_ns()
+        for ch in chans:
+            ch.last_fb_mono = now
         while self._running:
-            wall_timeout = self.drv.feedback_wall_timeout
-            remaining = wall_timeout - (mono_ns() - last_fb_mono) * 1e-9
+            wall_timeout = chans[0].drv.feedback_wall_timeout   # runtime: via the handoff
+            now = mono_ns()
+            remaining = min(wall_timeout - (now - ch.last_fb_mono) * 1e-9 for ch in chans)
             waiter.wait(int(max(remaining, 0.0) * 1e9) + 1_000_000)
             if not self._running:
                 break
-            got, _n = take_latest(self.fb_sub)
-            now_ns = mono_ns()
-            if got is None:
-                # woken by the wall-clock watchdog or by a service / transition
-                last_fb_mono = self._idle_wake(now_ns, last_fb_mono, wall_timeout)
-                continue
-            fb = cv.unpack_feedback(got[0])
-            if fb is None:
-                ctrl.count_rejected_feedback()
-                continue
-            stamp_ns = fb[0]
-            t = stamp_ns * 1e-9
-            self._service_requests(t)
-            self._take_commands(t, None)
-            status = self._feedback(ctrl, t, fb)
-            if status == FEEDBACK_DUPLICATE:
-                # the sim re-published a sample already answered (lockstep start-up, before it
-                # heard us): answer it again with the same effort
-                self.output.resend_effort()
-                last_fb_mono = now_ns
-                continue
-            if status == FEEDBACK_REJECTED and not ctrl.held_sample:
-                self._warn_bad_input()             # out of order, undecodable: not answered
-                continue
-            # accepted, or in order but implausible (answered with the held estimate: the
-            # lockstep sim waits for this sequence)
-            last_fb_mono = now_ns
-            period = t - self._last_stamp if self._last_stamp == self._last_stamp else 0.0
-            self._last_stamp, self._last_stamp_ns = t, stamp_ns
-            out = ctrl.step(t, self._enabled())
-            self._publish_cycle(out, stamp_ns, stamp_ns, period, (mono_ns() - now_ns) * 1e-9)
-            stats.add(period, (mono_ns() - now_ns) * 1e-9)
+            samples = self._samples
+            for i, ch in enumerate(chans):
+                samples[i] = take_latest(ch.fb_sub)[0]
+            woken_by_samples = any(got is not None for got in samples)
+            if self.ros2c is not None and woken_by_samples:
+                self.ros2c.take()
+            for ch, got in zip(chans, samples):
+                now_ns = mono_ns()
+                if got is not None:
+                    self._feedback_cycle(ch, got, now_ns)
+                elif not woken_by_samples or \
+                        (now_ns - ch.last_fb_mono) * 1e-9 >= wall_timeout:
+                    # woken by the wall-clock watchdog or a service / transition (not by
+                    # another joint's sample: this joint's last cycle stands)
+                    ch.last_fb_mono = self._idle_wake(ch, now_ns, wall_timeout)
+            if self.estop_all:
+                self._spread_faults()
+            if self.ros2c is not None and samples[0] is not None:
+                self.ros2c.publish(chans[0].last_stamp_ns)
 
-    def _idle_wake(self, now_ns: int, last_fb_mono: int, wall_timeout: float) -> int:
-        """Feedback pacing without a sample: serve requests; after feedback_wall_timeout of
-        silence, fault (the controller clock, the feedback stamp, stands still meanwhile).
-        Returns the new reference of the wall-clock watchdog."""
-        ctrl = self.ctrl
+    def _feedback_cycle(self, ch, got, now_ns: int) -> None:
+        """One control step of joint `ch` on its drive's sample `got` (feedback pacing)."""
+        ctrl = ch.ctrl
+        fb = cv.unpack_feedback(got[0])
+        if fb is None:
+            ctrl.count_rejected_feedback()
+            return
+        stamp_ns = fb[0]
+        t = stamp_ns * 1e-9
+        ch.service_requests(t)
+        ch.take_commands(t, None)
+        status = ch.feedback(t, fb)
+        if status == FEEDBACK_DUPLICATE:
+            # the sim re-published a sample already answered (lockstep start-up, before it
+            # heard us): answer it again with the same effort
+            ch.output.resend_effort()
+            ch.last_fb_mono = now_ns
+            return
+        if status == FEEDBACK_REJECTED and not ctrl.held_sample:
+            ch.warn_bad_input()                # out of order, undecodable: not answered
+            return
+        # accepted, or in order but implausible (answered with the held estimate: the
+        # lockstep sim waits for this sequence)
+        ch.last_fb_mono = now_ns
+        period = t - ch.last_stamp if ch.last_stamp == ch.last_stamp else 0.0
+        ch.last_stamp, ch.last_stamp_ns = t, stamp_ns
+        out = ctrl.step(t, ch.enabled(self.active()))
+        compute = (time.monotonic_ns() - now_ns) * 1e-9
+        ch.publish_cycle(out, stamp_ns, stamp_ns, period, compute)
+        if ch is self.channels[0]:
+            self.stats.add(period, compute)
+
+    def _idle_wake(self, ch, now_ns: int, wall_timeout: float) -> int:
+        """Feedback pacing, joint `ch` without a sample: serve its requests; after
+        feedback_wall_timeout of silence, fault (the controller clock, the feedback stamp,
+        stands still meanwhile). Returns the new reference of its wall-clock watchdog."""
+        ctrl = ch.ctrl
+        last_fb_mono = ch.last_fb_mono
         silent = (now_ns - last_fb_mono) * 1e-9
-        have_fb = self._last_stamp == self._last_stamp
-        self._service_requests(self._last_stamp if have_fb else 0.0, silent < wall_timeout)
+        have_fb = ch.last_stamp == ch.last_stamp
+        ch.service_requests(ch.last_stamp if have_fb else 0.0, silent < wall_timeout)
         if not have_fb:
             return last_fb_mono
-        enable = self._enabled()
+        enable = ch.enabled(self.active())
         if silent >= wall_timeout and enable and \
                 ctrl.phase not in (PHASE_DISABLED, PHASE_FAULT):
             ctrl.fault(f'no feedback for {silent:.3f} s (wall clock; feedback_wall_timeout '
                        f'{wall_timeout:g} s)')
-        out = ctrl.step(self._last_stamp, enable)
-        self._publish_cycle(out, self._last_stamp_ns, self._last_stamp_ns, 0.0,
-                            (time.monotonic_ns() - now_ns) * 1e-9)
+        out = ctrl.step(ch.last_stamp, enable)
+        ch.publish_cycle(out, ch.last_stamp_ns, ch.last_stamp_ns, 0.0,
+                         (time.monotonic_ns() - now_ns) * 1e-9)
         if silent >= wall_timeout:
             return now_ns - int(wall_timeout * 1e9)      # re-arm: wake again later
         return last_fb_mono
-
-    # ---- per cycle ----------------------------------------------------------------------------
-    def _enabled(self) -> bool:
-        """Torque on this cycle: lifecycle active, ~/enable true, and the drive applies our
-        efforts (its feedback says which one it applied last): until then, fail-safe efforts."""
-        return self.active() and self.torque_enabled and self.drive_answers
-
-    def _feedback(self, ctrl, t: float, fb) -> int:
-        """A decoded sample to the controller (and the start-up checks)."""
-        self.samples += 1
-        self.drive_answers = cv.feedback_effort_sequence(fb) >= 0
-        self._check_restart(fb)
-        return cv.feedback_to_controller(ctrl, t, fb)
-
-    def _service_requests(self, t: float, feedback_fresh: bool = True) -> None:
-        """Apply, in this thread, what services and parameter changes asked for."""
-        drv = self.handoff.take_params()
-        if drv is not None:
-            self.drv = drv
-            self.ctrl.set_params(drv)
-        for req in self.handoff.take_requests():
-            if req.kind == 'clear_fault':
-                req.answer(self.ctrl.clear_fault(t) if feedback_fresh else
-                           (False, 'feedback still missing: the fault stays latched'))
-            elif req.kind == 'enable':
-                req.answer(self._enable(bool(req.args[0])))
-
-    def _enable(self, on: bool) -> tuple[bool, str]:
-        """~/enable: refused while faulted (the fault stays latched until ~/clear_fault)."""
-        o = self.ctrl.out
-        if on and self.ctrl.phase == PHASE_FAULT:
-            return False, (f'refused: faulted ({FAULT_NAMES.get(o.fault_code, o.fault_code)}: '
-                           f'{o.fault}); call ~/clear_fault first')
-        self.torque_enabled = on
-        return True, ('torque enabled' if on else 'torque disabled: zero torque, brake engaged')
-
-    def _take_commands(self, t: float, offset_s) -> None:
-        """Every queued command to the controller; stamps on the controller clock (realtime:
-        the wall-clock stamp minus `offset_s`; feedback pacing, offset None: as they are)."""
-        cmds = self._cmds
-        try:
-            if not take_all(self.cmd_sub, cmds):
-                return
-        except Exception:  # noqa: BLE001 - an undecodable command must not stop the loop
-            self.ctrl.counters.rejected_commands += 1
-            if not cmds:
-                return
-        for msg, _info in cmds:
-            st = msg.header.stamp
-            if st.sec == 0 and st.nanosec == 0:
-                t_eff = math.nan                       # unstamped: apply now
-            else:
-                t_eff = cv.stamp_to_seconds(st) - (offset_s or 0.0)
-            cv.command_to_controller(self.ctrl, t, t_eff, msg)
-        cmds.clear()
-
-    def _publish_cycle(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
-                       compute: float) -> None:
-        self.output.publish(out, effort_stamp_ns, state_stamp_ns, period, compute)
-        cnt = self.ctrl.counters
-        if cnt.faults != self._faults_logged:      # an event, logged once
-            self._log_fault(out)
-        for _t, text in self.ctrl.take_notes():    # aborted / deferred shifts: rare events
-            self.node.get_logger().warn(text)
-        if cnt.rejected_commands or cnt.rejected_feedback:
-            self._warn_bad_input()
-
-    def _log_fault(self, out) -> None:
-        self._faults_logged = self.ctrl.counters.faults
-        how = ('M2 holds the output, brake requested' if out.fault_reaction == REACTION_M2_HOLDS
-               else 'zero torque, brake engaged')
-        self.node.get_logger().error(
-            f'FAULT {FAULT_NAMES.get(out.fault_code, out.fault_code)} ({how}; latched until '
-            f'~/clear_fault): {out.fault}')
-
-    def _check_restart(self, fb) -> None:
-        """The restart rule, on the first decoded feedback sample (drive_lost_its_driver)."""
-        if not self._first_feedback:
-            return
-        self._first_feedback = False
-        w1, w2, drive_enabled = cv.feedback_drive(fb)
-        lost, w_o = drive_lost_its_driver(self.ctrl.model, self.drv, w1, w2, drive_enabled)
-        if lost:
-            self.torque_enabled = False
-            self.node.get_logger().warn(
-                f'the drive reports itself disabled while the plant moves (output '
-                f'{w_o:.2f} rad/s): its effort watchdog tripped, a previous driver stopped '
-                'answering under way; its power-off brake is engaged. Torque stays off until '
-                '~/enable true, which takes over in HIGH_FORCE')
-
-    def _warn_bad_input(self) -> None:
-        now = time.monotonic()
-        if now - self._warn_t < WARN_PERIOD_S:
-            return                          # throttled: nothing built in the 1 kHz path
-        c, warned = self.ctrl.counters, self._warned
-        if c.rejected_commands != warned[0] or c.rejected_feedback != warned[1]:
-            self._warn_t = now
-            self.node.get_logger().warn(bad_input_report(c, warned))
-            self._warned = (c.rejected_commands, c.rejected_feedback)
-
-
-def drive_lost_its_driver(model, drv, w1: float, w2: float, drive_enabled: bool):
-    """(lost, w_o): the first feedback sample shows the drive disabled while the plant moves
-    (its effort watchdog tripped: a previous driver stopped answering under way). Disabled at
-    rest, e.g. a cold start, is taken over as usual."""
-    w_o = model.output_velocity(w1, w2) if math.isfinite(w1) and math.isfinite(w2) else 0.0
-    moving = abs(w_o) >= max(drv.contact_min_speed, 0.05) or \
-        (math.isfinite(w1) and abs(w1) >= drv.w_eps)
-    return (not drive_enabled and moving), w_o
-
-
-def bad_input_report(c, warned: tuple) -> str:
-    """The throttled warning about rejected input since the last one (counts `warned`)."""
-    dc, df = c.rejected_commands - warned[0], c.rejected_feedback - warned[1]
-    return (f'rejected input: {dc} command(s) (non-finite torque, unknown mode, or stamped more '
-            f'than {COMMAND_MAX_LEAD:g} s ahead of the driver clock), {df} feedback sample(s) '
-            '(undecodable, out of order, non-finite, encoder jump or stuck encoder) since the '
-            f'last warning; totals {c.rejected_commands} / {c.rejected_feedback} (implausible '
-            f'{c.implausible_samples}, stuck {c.stuck_samples}, non-finite '
-            f'{c.nonfinite_samples}, re-based {c.encoder_rebases}, lost {c.lost_samples} in '
-            f'{c.feedback_gaps} gap(s))')

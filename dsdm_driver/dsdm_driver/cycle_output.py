@@ -13,7 +13,6 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from . import conversions as cv
-from .ros_io import OutputSender
 
 __all__ = ['CycleOutput']
 
@@ -22,8 +21,8 @@ class CycleOutput:
     """Publishes what ShiftController.step() produced (module doc). `figures` are the loop's
     self-measurement State carries (cycle period, compute time, overruns)."""
 
-    def __init__(self, ctrl, drv, effort_pub, state_pub, joint_pub, realtime: bool,
-                 on_slow=None, thread_setup=None):
+    def __init__(self, ctrl, drv, effort_pub, state_pub, joint_pub, sender=None,
+                 joint_name=None):
         self.effort_pub, self.state_pub, self.joint_pub = effort_pub, state_pub, joint_pub
         self.figures = cv.LoopFigures()
         self._source = cv.StateSource(ctrl, self.figures)
@@ -34,36 +33,44 @@ class CycleOutput:
         self._effort_bytes = cv.pack_failsafe_effort(0, 0)   # re-sent as is to a duplicate
         self.last_seq = 0
         self._joint_msg = JointState()
-        self._joint_msg.name = [drv.joint_name]
+        self._joint_msg.name = [joint_name or drv.joint_name]
         self._joint_every = max(1, int(round(drv.control_rate / drv.joint_state_rate)))
-        self.sender = (OutputSender(effort_pub, on_slow=on_slow, thread_setup=thread_setup)
-                       if realtime else None)
+        self._state_every = max(1, int(round(drv.control_rate / drv.state_rate)))
+        self._state_phase = -1             # the phase of the last State published
+        self.sender = sender          # realtime: the loop's OutputSender; feedback: None
 
     def publish(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
                 compute: float) -> None:
         """Effort (stamped with the time it was computed), then State (stamped with the sample
-        time of the feedback it answers), then joint_states every N cycles."""
+        time of the feedback it answers; every cycle at the default state_rate, else every
+        N cycles and at every phase change, so no transition is missing), then joint_states
+        every N cycles."""
         lf = self.figures
         lf.cycle_period, lf.compute_time = period, compute
         eb = cv.pack_effort(out, effort_stamp_ns)
-        sb = cv.pack_state(self._source, state_stamp_ns)
         self._effort_bytes = eb
         self.last_seq = out.feedback_sequence
         self.cycles += 1
+        sb = None
+        if self._state_every == 1 or self.cycles % self._state_every == 0 or \
+                out.phase != self._state_phase:
+            sb = cv.pack_state(self._source, state_stamp_ns)
+            self._state_phase = out.phase
         joint = self.cycles % self._joint_every == 0
         if joint:
             cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
         tx = self.sender
         if tx is not None:
-            others = [(self.state_pub, sb)]
+            others = [(self.state_pub, sb)] if sb is not None else []
             if joint:   # serialized here: the message object is reused next time
                 others.append((self.joint_pub, serialize_message(self._joint_msg)))
-            tx.submit(eb, others)
+            tx.submit(eb, others, self.effort_pub)
         else:
             self.effort_pub.publish(eb)
-            self.state_pub.publish(sb)
             self.sent_effort += 1
-            self.sent_state += 1
+            if sb is not None:
+                self.state_pub.publish(sb)
+                self.sent_state += 1
             if joint:
                 self.joint_pub.publish(self._joint_msg)
         if not out.torque_enabled:
@@ -85,7 +92,3 @@ class CycleOutput:
             return self.sent_effort, self.sent_state
         return (self.sent_effort + tx.sent.get(self.effort_pub, 0),
                 self.sent_state + tx.sent.get(self.state_pub, 0))
-
-    def stop(self) -> bool:
-        """End the sender thread; False if a publish is still blocked in DDS."""
-        return self.sender.stop() if self.sender is not None else True

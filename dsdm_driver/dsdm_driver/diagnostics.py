@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from .constants import FAULT_NAMES, PHASE_FAULT, PHASE_NAMES, REACTION_NAMES
 
-__all__ = ['DiagnosticsWindow', 'diagnostic_status']
+__all__ = ['DiagnosticsWindow', 'diagnostic_status', 'loop_window']
 
 _PERIOD_KEYS = ('period_mean', 'period_p50', 'period_p99', 'period_max', 'period_std',
                 'late_fraction', 'compute_p50', 'compute_p99', 'compute_max')
@@ -29,11 +29,15 @@ class DiagnosticsWindow:
         self._cycles = 0
         self._prev = {}
 
-    def values(self, now: float, loop, ctrl, head: dict, extra: dict) -> dict:
-        """loop: the ControlLoop (or None when not configured); head: identity figures first
-        (pacing, lifecycle); extra: figures of other parts (the sender thread)."""
+    def values(self, now: float, loop, ctrl, head: dict, extra: dict, output=None,
+               window_figures=None) -> dict:
+        """loop: the ControlLoop (or None when not configured); ctrl and output: the joint's
+        ShiftController and CycleOutput (joint_channel.JointChannel); head: identity figures
+        first (pacing, lifecycle); extra: figures of other parts (the sender thread);
+        window_figures: the loop's (summary, feedback gap) of this window, taken once for
+        every joint of the loop (loop_window); None: taken here."""
         window, self._t = now - self._t, now
-        cycles = loop.output.cycles if loop is not None else 0
+        cycles = output.cycles if output is not None else 0
         new_cycles, self._cycles = cycles - self._cycles, cycles
         o, cnt = ctrl.out, ctrl.counters
         v = dict(head)
@@ -50,11 +54,13 @@ class DiagnosticsWindow:
             'target_rate_hz': ctrl.drv.control_rate,
             'cycles': cycles,
         })
-        summary = loop.stats.take_summary(1.1 / ctrl.drv.control_rate) if loop else {}
+        if window_figures is None:
+            window_figures = loop_window(loop, ctrl.drv.control_rate)
+        summary, gap = window_figures
         for k in _PERIOD_KEYS:
             v[k] = summary.get(k, math.nan)
         v['period_jitter_std'] = v.pop('period_std')
-        overruns = loop.output.figures.overruns if loop is not None else 0
+        overruns = output.figures.overruns if output is not None else 0
         v['overruns'] = overruns
         phase = loop.phase if loop is not None else None
         if phase is not None:      # realtime pacing: cycles by fresh samples consumed (PhaseLock)
@@ -63,7 +69,7 @@ class DiagnosticsWindow:
                       'cycles_with_several_samples': phase.fresh[2],
                       # [s] the longest wait for the drive's next sample: what feedback_timeout
                       # must cover on this machine (README, "Timeouts")
-                      'feedback_gap_max': phase.take_window_gap_max(),
+                      'feedback_gap_max': gap,
                       'feedback_gap_max_since_start': phase.gap_max_ns * 1e-9})
         if loop is not None:
             v['scheduling'] = loop.scheduling
@@ -78,6 +84,16 @@ class DiagnosticsWindow:
             v['new_' + k] = c - self._prev.get(k, 0)
         self._prev = cur
         return v
+
+
+def loop_window(loop, control_rate: float):
+    """(period summary, longest feedback gap [s]) of the loop since the last call, and a new
+    window: one loop serves every joint, so this is taken once per report."""
+    if loop is None:
+        return {}, math.nan
+    summary = loop.stats.take_summary(1.1 / control_rate)
+    gap = loop.phase.take_window_gap_max() if loop.phase is not None else math.nan
+    return summary, gap
 
 
 def _fmt(v) -> str:

@@ -1,5 +1,14 @@
 """`ros2 run dsdm_driver node`: the DSDM driver, a lifecycle node running the shift controller.
 
+Several actuators (`actuators` parameter, e.g. [shoulder, elbow, wrist]): one process and one
+1 kHz loop for every joint; each joint's topics are prefixed by its name (shoulder/dsdm/command,
+shoulder/dsdm/hw/feedback, ...), its services are ~/<joint>/enable and ~/<joint>/clear_fault
+(~/enable and ~/clear_fault address every joint), its parameters <joint>.plant.* and
+<joint>.driver.* (the unprefixed values of the file are every joint's defaults; the loop-wide
+ones, params.LOOP_KEYS, are the same for all); one /diagnostics status per joint. A fault stays
+in its joint unless driver.estop_all_joints. Without `actuators`: one unnamed actuator with the
+unprefixed topics below, exactly as before.
+
 Topics (relative, so `--ros-args -r __ns:=/arm/j2` namespaces a driver+sim pair):
   subscribes  dsdm/command (Command, COMMAND_QOS), dsdm/hw/feedback (ActuatorFeedback, HW_QOS)
   publishes   dsdm/hw/effort (ActuatorEffort, HW_QOS) and dsdm/state (State, STATE_QOS) every
@@ -39,6 +48,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterException)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rcl_interfaces.msg import ParameterDescriptor
 from sensor_msgs.msg import JointState
@@ -49,20 +59,41 @@ from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, Command, State
 from . import params as prm
 from .control_loop import ControlLoop
 from .controller import ShiftController
-from .diagnostics import DiagnosticsWindow, diagnostic_status
+from .diagnostics import diagnostic_status, loop_window
 from .handoff import Handoff
+from .joint_channel import JointChannel
 from .qos import COMMAND_QOS, HW_QOS, STATE_QOS, writer_qos
 from .ros_io import PolledCallbackGroup, flush_publishers
+from . import ros_joint_params as JP
 from .ros_params import (RuntimeValidator, declare_section_parameters, ros_args_error,
                          undeclared_overrides)
 
 SECTIONS = ('plant', 'driver')
 NODE_NAME = 'dsdm_driver'
+ACTUATORS_DESCRIPTION = ('names of the actuators this driver hosts (joints; none = one, '
+                         'unnamed); each joint\'s parameters are <joint>.plant.* / '
+                         '<joint>.driver.*, the unprefixed ones its defaults; read at start-up')
 REPLY_WAIT_S = 1.0         # how long a service waits for the control loop's answer
 
 
+class _AppSide:
+    """What one joint offers the application from start-up: its state and joint_states
+    publishers and its command subscription (topics `<joint>/...`; unprefixed for the single,
+    unnamed actuator)."""
+
+    def __init__(self, node, name: str, polled):
+        pre = f'{name}/' if name else ''
+        self.name = name
+        self.state_pub = node.create_publisher(State, pre + 'dsdm/state', writer_qos(STATE_QOS))
+        self.joint_pub = node.create_publisher(JointState, pre + 'joint_states', 10)
+        self.cmd_sub = node.create_subscription(Command, pre + 'dsdm/command', lambda m: None,
+                                                COMMAND_QOS, callback_group=polled)
+        self.torque_enabled = True         # ~/enable while no loop runs (the loop owns it then)
+
+
 class DriverNode(LifecycleNode):
-    """The DSDM driver: lifecycle, hardware topics and the 1 kHz loop around ShiftController."""
+    """The DSDM driver: lifecycle, hardware topics and the 1 kHz loop around one
+    ShiftController per actuator."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
@@ -70,37 +101,46 @@ class DriverNode(LifecycleNode):
             'params_file', prm.default_parameter_file(),
             ParameterDescriptor(description='ROS 2 parameter file with the plant.* and driver.* '
                                 'sections (read and validated on configure)'))
+        self._actuators_error = None       # a bad `actuators`: configure refuses, naming it
+        try:
+            self.joint_names = JP.declare_actuators(self, ACTUATORS_DESCRIPTION)
+        except prm.ParameterError as e:
+            self.joint_names, self._actuators_error = (), str(e)
         self._polled = PolledCallbackGroup()
-        self._ctrl: ShiftController | None = None
+        self._ctrls: list[ShiftController] = []
         self._loop: ControlLoop | None = None
-        self._handoff: Handoff | None = None
         self._param_cb = None
         self._active = threading.Event()   # lifecycle active (read by the control loop)
-        self._torque_enabled = True        # ~/enable while no loop runs (the loop owns it then)
-        self._hw = []                      # the hardware side: effort publisher, feedback sub
+        self._hw = []                      # the hardware side: effort publishers, feedback subs
         self._guard = None
         self._timer = None
-        self._diag = DiagnosticsWindow(time.monotonic())
-        self._rivals = 0                   # other effort publishers seen on our drive
-        self._waiting_since = None         # [s monotonic] waiting for the drive since
-        self._next_wait_log = 0.0
+        self._ros2c_timer = None
         self.sent_effort = 0               # messages published (printed at exit: what a
         self.sent_state = 0                # recorder must have received)
         # the application side lives as long as the node (a commander and monitors can connect
         # before the hardware is); the hardware side is connected on configure
-        self._state_pub = self.create_publisher(State, 'dsdm/state', writer_qos(STATE_QOS))
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self._app = [_AppSide(self, n, self._polled) for n in (self.joint_names or ('',))]
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._cmd_sub = self.create_subscription(Command, 'dsdm/command', lambda m: None,
-                                                 COMMAND_QOS, callback_group=self._polled)
-        self.create_service(SetBool, '~/enable', self._on_enable)
-        self.create_service(Trigger, '~/clear_fault', self._on_clear_fault)
+        # ~/enable and ~/clear_fault: every joint; ~/<joint>/... one joint of several
+        self.create_service(SetBool, '~/enable', lambda q, r: self._on_enable(q, r, None))
+        self.create_service(Trigger, '~/clear_fault',
+                            lambda q, r: self._on_clear_fault(q, r, None))
+        for i, name in enumerate(self.joint_names):
+            self.create_service(SetBool, f'~/{name}/enable',
+                                lambda q, r, i=i: self._on_enable(q, r, i))
+            self.create_service(Trigger, f'~/{name}/clear_fault',
+                                lambda q, r, i=i: self._on_clear_fault(q, r, i))
         # ~/change_state: a transition not possible from the current state is refused with a
         # message (rclpy 7.1.6 raises RCLError out of the service callback, which ends spin)
         self._lifecycle_change_state = self._service_change_state.callback
         self._service_change_state.callback = self._on_change_state
 
     # ---- parameters ---------------------------------------------------------------------------
+    def _file_values(self) -> dict:
+        """The params_file's sections for this node, flat (ParameterError if unreadable)."""
+        return prm.read_parameter_file(self.get_parameter('params_file').value,
+                                       self.get_fully_qualified_name())
+
     def autostart_requested(self) -> bool:
         """driver.autostart from a command-line override or the parameter file (peeked before
         configure; an unreadable file makes configure fail with the reason)."""
@@ -108,17 +148,23 @@ class DriverNode(LifecycleNode):
         if ov is not None:
             return bool(ov.value)
         try:
-            flat = prm.read_parameter_file(self.get_parameter('params_file').value,
-                                          self.get_fully_qualified_name())
+            flat = self._file_values()
         except prm.ParameterError:
             return True
         v = flat.get('driver.autostart', True)
         return v if isinstance(v, bool) else True
 
     def _load_parameters(self):
-        """(values, None) or (None, reason). Declares plant.*/driver.* on the first success."""
+        """({joint: values}, None) or (None, reason). Declares the parameters on the first
+        success: plant.* / driver.* (one actuator), or the loop-wide driver.* and every joint's
+        <joint>.plant.* / <joint>.driver.* (several)."""
         path = self.get_parameter('params_file').value
+        names = self.joint_names
+        if self._actuators_error:
+            return None, self._actuators_error
         try:
+            if names:
+                return self._load_joint_parameters(), None
             file_values = prm.load_parameter_file(path, SECTIONS,
                                                   node_fqn=self.get_fully_qualified_name())
         except prm.ParameterError as e:
@@ -129,54 +175,110 @@ class DriverNode(LifecycleNode):
                 # changes) are in force; validate them again
                 current = {s.name: self.get_parameter(s.name).value
                            for s in prm.SCHEMA.section_specs(SECTIONS)}
-                return prm.SCHEMA.validate_set(current, SECTIONS), None
+                return {'': prm.SCHEMA.validate_set(current, SECTIONS)}, None
             values = declare_section_parameters(self, prm.SCHEMA, SECTIONS, file_values)
             unknown = undeclared_overrides(self, SECTIONS)
             if unknown:
                 return None, (f"unknown parameter(s) {', '.join(unknown)} (from --params-file "
                               'or -p): not parameters of dsdm_driver (see --help)')
-            return values, None
+            return {'': values}, None
         except (prm.ParameterError, InvalidParameterTypeException,
                 InvalidParameterValueException, ParameterException) as e:
             return None, f'{path} with the command-line overrides: {e}'
 
-    def _on_parameters_changed(self, values) -> None:
-        """A validated runtime change (executor thread): to the loop, through the hand-off."""
-        self._handoff.post_params(prm.driver_params(values))
+    def _load_joint_parameters(self) -> dict:
+        """Several actuators: every joint's values (the params_file's sections for this node,
+        -p and --params-file over them; errors name the prefixed key), declared
+        (ros_joint_params.py, as the sim does)."""
+        names = self.joint_names
+        specs = prm.SCHEMA.section_specs(SECTIONS)
+        if self.has_parameter(f'{names[0]}.plant.r1'):
+            # declared by an earlier configure: the declared values are in force
+            return {j: prm.SCHEMA.validate_set(
+                {s.name: self.get_parameter(s.name if s.name in prm.LOOP_KEYS else
+                                            f'{j}.{s.name}').value for s in specs}, SECTIONS)
+                for j in names}
+        _shared, by_joint = JP.declare_joint_parameters(self, prm.SCHEMA, SECTIONS, names,
+                                                        prm.LOOP_KEYS)
+        unknown = JP.undeclared_joint_overrides(self, SECTIONS, names, prm.LOOP_KEYS)
+        if unknown:
+            raise prm.ParameterError(f"unknown parameter(s) {', '.join(unknown)} (from "
+                                     '--params-file or -p): not parameters of dsdm_driver')
+        return by_joint
+
+    def _on_parameters_changed(self, joint: str, values) -> None:
+        """A validated runtime change (executor thread): to that joint's loop channel."""
+        names = self.joint_names or ('',)
+        if self._loop is not None:
+            self._loop.channels[names.index(joint)].handoff.post_params(
+                prm.driver_params(values))
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def on_configure(self, state) -> TransitionCallbackReturn:
-        values, err = self._load_parameters()
-        if values is None:
+        by_joint, err = self._load_parameters()
+        if by_joint is None:
             self.get_logger().error(f'cannot configure: {err}')
             return TransitionCallbackReturn.FAILURE
-        drv = prm.driver_params(values)
-        self._ctrl = ShiftController(prm.plant_params(values), drv)
-        # hardware interface (a plain publisher: the fail-safe must go out in every state)
-        effort_pub = self.create_publisher(ActuatorEffort, 'dsdm/hw/effort', writer_qos(HW_QOS))
-        fb_sub = self.create_subscription(ActuatorFeedback, 'dsdm/hw/feedback', lambda m: None,
-                                          HW_QOS, callback_group=self._polled, raw=True)
-        self._hw = [effort_pub, fb_sub]
         # wakes the loop for requests; commands that arrived while unconfigured are taken now
         self._guard = self.create_guard_condition(lambda: None, callback_group=self._polled)
-        self._handoff = Handoff(wake=self._guard.trigger)
-        self._param_cb = self.add_on_set_parameters_callback(
-            RuntimeValidator(prm.SCHEMA, values, SECTIONS, self._on_parameters_changed))
+        channels = []
+        for app in self._app:
+            values = by_joint[app.name]
+            drv = prm.driver_params(values)
+            ctrl = ShiftController(prm.plant_params(values), drv)
+            pre = f'{app.name}/' if app.name else ''
+            # hardware interface (a plain publisher: the fail-safe must go out in every state)
+            effort_pub = self.create_publisher(ActuatorEffort, pre + 'dsdm/hw/effort',
+                                               writer_qos(HW_QOS))
+            fb_sub = self.create_subscription(ActuatorFeedback, pre + 'dsdm/hw/feedback',
+                                              lambda m: None, HW_QOS,
+                                              callback_group=self._polled, raw=True)
+            self._hw += [effort_pub, fb_sub]
+            channels.append(JointChannel(app.name, ctrl, drv, Handoff(wake=self._guard.trigger),
+                                         effort_pub, app.state_pub, app.joint_pub, app.cmd_sub,
+                                         fb_sub, self.get_logger(), app.torque_enabled))
+        self._ctrls = [ch.ctrl for ch in channels]
+        drv = channels[0].drv
+        if self.joint_names:
+            # a joint's own <joint>.driver.* at runtime; the unprefixed ones were the joints'
+            # defaults at start, the loop-wide ones are read once: both refused at runtime
+            self._param_cb = [self.add_on_set_parameters_callback(JP.refuse_shared_runtime(
+                prm.SCHEMA, SECTIONS, self.joint_names, prm.LOOP_KEYS, False)), *(
+                self.add_on_set_parameters_callback(JP.JointRuntimeValidator(
+                    j, prm.SCHEMA, by_joint[j], SECTIONS,
+                    lambda v, j=j: self._on_parameters_changed(j, v)))
+                for j in self.joint_names)]
+        else:
+            self._param_cb = [self.add_on_set_parameters_callback(RuntimeValidator(
+                prm.SCHEMA, by_joint[''], SECTIONS,
+                lambda v: self._on_parameters_changed('', v)))]
         self._timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._loop = ControlLoop(self, self._ctrl, drv, self._handoff, effort_pub,
-                                 self._state_pub, self._joint_pub, self._cmd_sub, fb_sub,
-                                 self._guard, self._active.is_set, self._torque_enabled)
+        self._loop = ControlLoop(self, channels, drv, self._guard, self._active.is_set,
+                                 drv.estop_all_joints, self._polled)
+        ros2c = self._loop.ros2c
+        if ros2c is not None:
+            self._hw += ros2c.entities()
+            if ros2c.sub is not None:
+                # on the wall clock: a lockstep sim's clock stands still when the commands stop
+                self._ros2c_timer = self.create_timer(
+                    1.0, lambda: ros2c.check(self._loop.channels[0].drv.command_timeout),
+                    clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._loop.start()
+        joints = (f'{len(channels)} actuators ({", ".join(self.joint_names)}), '
+                  if self.joint_names else '')
         self.get_logger().info(
-            f"configured from {self.get_parameter('params_file').value}: pacing {drv.pacing}"
-            + (f' at {drv.control_rate:g} Hz' if drv.pacing == 'realtime' else '')
-            + ', torque off until activated')
+            f"configured from {self.get_parameter('params_file').value}: {joints}pacing "
+            f'{drv.pacing}' + (f' at {drv.control_rate:g} Hz' if drv.pacing == 'realtime'
+                               else '') + ', torque off until activated')
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self._active.set()
-        self.get_logger().info('active: torque enabled' if self._enable_state() else
-                               'active: torque disabled by ~/enable')
+        on = self._enable_state()
+        self.get_logger().info('active: torque enabled' if all(on) else
+                               'active: torque disabled by ~/enable' if not any(on) else
+                               'active: torque enabled on ' + ', '.join(
+                                   a.name for a, e in zip(self._app, on) if e))
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
@@ -198,8 +300,10 @@ class DriverNode(LifecycleNode):
         self.teardown()
         return TransitionCallbackReturn.SUCCESS
 
-    def _enable_state(self) -> bool:
-        return self._loop.torque_enabled if self._loop is not None else self._torque_enabled
+    def _enable_state(self) -> list:
+        if self._loop is not None:
+            return [ch.torque_enabled for ch in self._loop.channels]
+        return [a.torque_enabled for a in self._app]
 
     def teardown(self) -> None:
         """Stop the loop (fail-safe effort out first), disconnect the hardware side. A publisher
@@ -212,18 +316,21 @@ class DriverNode(LifecycleNode):
             if not loop.stop():
                 self.get_logger().warn('a publish is still blocked in DDS at shutdown; its '
                                        'publisher goes away when it returns')
-            self._torque_enabled = loop.torque_enabled
             loop.publish_failsafe()
-            self.sent_effort, self.sent_state = (a + b for a, b in zip(
-                (self.sent_effort, self.sent_state), loop.output.sent_counts()))
-            flush_publishers(self.context, [loop.output.effort_pub], 3.0)
+            for app, ch in zip(self._app, loop.channels):
+                app.torque_enabled = ch.torque_enabled
+                e, st = ch.output.sent_counts()
+                self.sent_effort += e
+                self.sent_state += st
+            flush_publishers(self.context, [ch.effort_pub for ch in loop.channels], 3.0)
             self._loop = None
-        if self._param_cb is not None:
-            self.remove_on_set_parameters_callback(self._param_cb)
-            self._param_cb = None
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-            self._timer = None
+        for cb in self._param_cb or ():
+            self.remove_on_set_parameters_callback(cb)
+        self._param_cb = None
+        for timer in (self._timer, self._ros2c_timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self._timer = self._ros2c_timer = None
         for entity in self._hw:
             (self.destroy_publisher if hasattr(entity, 'publish') else
              self.destroy_subscription)(entity)
@@ -231,7 +338,7 @@ class DriverNode(LifecycleNode):
             self.destroy_guard_condition(self._guard)
             self._guard = None
         self._hw = []
-        self._ctrl = None
+        self._ctrls = []
 
     def _on_change_state(self, req, resp):
         tid, label = req.transition.id, req.transition.label
@@ -249,66 +356,80 @@ class DriverNode(LifecycleNode):
         return self._lifecycle_change_state(req, resp)
 
     # ---- services (executor thread; the loop answers) -----------------------------------------
-    def _on_enable(self, req, resp):
+    def _targets(self, index):
+        """The joint indices a service call addresses: one, or every joint (index None)."""
+        return range(len(self._app)) if index is None else (index,)
+
+    def _on_enable(self, req, resp, index=None):
+        on = bool(req.data)
         if self._loop is None or not self._loop.running:
-            self._torque_enabled = bool(req.data)
+            for i in self._targets(index):
+                self._app[i].torque_enabled = on
             resp.success = True
-            resp.message = (f"torque {'enabled' if req.data else 'disabled'}; the node is not "
+            resp.message = (f"torque {'enabled' if on else 'disabled'}; the node is not "
                             'active: takes effect on activate')
         else:
-            resp.success, resp.message = self._handoff.request(
-                'enable', (bool(req.data),), (False, 'the control loop did not answer')
-            ).wait(REPLY_WAIT_S)
+            resp.success, resp.message = self._ask(index, 'enable', (on,))
             if resp.success and not self._active.is_set():
                 resp.message += ' (takes effect on activate)'
         self.get_logger().info(f'~/enable: {resp.message}')
         return resp
 
-    def _on_clear_fault(self, req, resp):
+    def _on_clear_fault(self, req, resp, index=None):
         if self._loop is None or not self._loop.running:
             resp.success, resp.message = False, 'not configured'
             return resp
-        resp.success, resp.message = self._handoff.request(
-            'clear_fault', (), (False, 'the control loop did not answer')).wait(REPLY_WAIT_S)
+        resp.success, resp.message = self._ask(index, 'clear_fault', ())
         self.get_logger().info(f'~/clear_fault: {resp.message}')
         return resp
 
-    # ---- diagnostics (1 Hz, executor thread) --------------------------------------------------
-    def diagnostics_values(self) -> dict:
-        loop, ctrl = self._loop, self._ctrl
-        head = {'pacing': ctrl.drv.pacing, 'lifecycle_active': self._active.is_set()}
-        extra = {}
-        if loop is not None:
-            extra['sent_effort'], extra['sent_state'] = loop.output.sent_counts()
-            tx = loop.output.sender
-            if tx is not None:   # realtime: the sender thread (efforts replaced, dropped)
-                extra.update({'output_tx_replaced_efforts': tx.replaced,
-                              'output_tx_dropped': tx.dropped,
-                              'output_tx_max_publish': tx.max_publish_s})
-        extra['effort_publishers'] = self._check_rivals()
-        extra['drive_connected'] = self._check_drive()
-        return self._diag.values(time.monotonic(), loop, ctrl, head, extra)
+    def _ask(self, index, kind: str, args) -> tuple[bool, str]:
+        """A request to the loop for one joint or every joint; (all succeeded, the answers)."""
+        chans = self._loop.channels
+        replies = [chans[i].handoff.request(kind, args, (False, 'the control loop did not '
+                                                          'answer')) for i in self._targets(index)]
+        answers = [r.wait(REPLY_WAIT_S) for r in replies]
+        return all(ok for ok, _ in answers), '; '.join(text for _, text in answers)
 
-    def _check_drive(self) -> bool:
+    # ---- diagnostics (1 Hz, executor thread) --------------------------------------------------
+    def diagnostics_values(self, ch, window_figures=None) -> dict:
+        loop, ctrl = self._loop, ch.ctrl
+        head = {'pacing': ctrl.drv.pacing, 'lifecycle_active': self._active.is_set()}
+        if ch.name:
+            head['joint'] = ch.name
+        extra = {}
+        extra['sent_effort'], extra['sent_state'] = ch.output.sent_counts()
+        tx = loop.sender
+        if tx is not None:   # realtime: the sender thread (efforts replaced, dropped)
+            extra.update({'output_tx_replaced_efforts': tx.replaced,
+                          'output_tx_dropped': tx.dropped,
+                          'output_tx_max_publish': tx.max_publish_s})
+        if tx is not None and ch.name:   # several joints: this joint's own sample count
+            extra.update({'joint_cycles_without_sample': ch.fresh[0],
+                          'joint_cycles_with_one_sample': ch.fresh[1],
+                          'joint_cycles_with_several_samples': ch.fresh[2]})
+        extra['effort_publishers'] = self._check_rivals(ch)
+        extra['drive_connected'] = self._check_drive(ch)
+        return ch.diag.values(time.monotonic(), loop, ch.ctrl, head, extra, ch.output,
+                              window_figures)
+
+    def _check_drive(self, ch) -> bool:
         """Whether feedback flows and the drive applies our efforts; while it does not, say
         what is missing (after 1 s, then every 5 s), and when it comes."""
-        loop = self._loop
-        if loop is None or not self._hw:
-            return False
         now = time.monotonic()
-        if loop.samples and loop.drive_answers:
-            if self._waiting_since is not None:
+        if ch.samples and ch.drive_answers:
+            if ch.waiting_since is not None:
                 self.get_logger().info(
-                    f'drive connected after {now - self._waiting_since:.1f} s: its feedback '
-                    'flows and it applies the efforts')
-                self._waiting_since = None
+                    f'{ch.prefix}drive connected after {now - ch.waiting_since:.1f} s: its '
+                    'feedback flows and it applies the efforts')
+                ch.waiting_since = None
             return True
-        if self._waiting_since is None:
-            self._waiting_since, self._next_wait_log = now, now + 1.0
-        if now >= self._next_wait_log:
-            self._next_wait_log = now + 5.0
-            effort, feedback = self._hw[0].topic_name, self._hw[1].topic_name
-            if not loop.samples:
+        if ch.waiting_since is None:
+            ch.waiting_since, ch.next_wait_log = now, now + 1.0
+        if now >= ch.next_wait_log:
+            ch.next_wait_log = now + 5.0
+            effort, feedback = ch.effort_pub.topic_name, ch.fb_sub.topic_name
+            if not ch.samples:
                 n = self.count_publishers(feedback)
                 what = (f'nobody publishes {feedback}: is the drive bridge (or dsdm_sim_node) '
                         'running in this namespace?' if n == 0 else
@@ -318,32 +439,38 @@ class DriverNode(LifecycleNode):
                 what = (f'its feedback flows, but it has not applied an effort yet '
                         f'(effort_sequence -1; {self.count_subscribers(effort)} subscriber(s) '
                         f'on {effort})')
-            self.get_logger().warn(f'waiting for the drive for {now - self._waiting_since:.0f} '
-                                   f's: {what}; the torque stays off')
+            self.get_logger().warn(f'{ch.prefix}waiting for the drive for '
+                                   f'{now - ch.waiting_since:.0f} s: {what}; the torque stays '
+                                   'off')
         return False
 
-    def _check_rivals(self) -> int:
-        """Publishers on our dsdm/hw/effort (1 = us): another driver (or a replay) commanding
-        the same drive is reported once when it appears, and in /diagnostics (ERROR)."""
-        if not self._hw:
-            return 0
-        n = self.count_publishers(self._hw[0].topic_name)
-        if n > 1 and self._rivals <= 1:
+    def _check_rivals(self, ch) -> int:
+        """Publishers on the joint's dsdm/hw/effort (1 = us): another driver (or a replay)
+        commanding the same drive is reported once when it appears, and in /diagnostics
+        (ERROR)."""
+        topic = ch.effort_pub.topic_name
+        n = self.count_publishers(topic)
+        if n > 1 and ch.rivals <= 1:
             self.get_logger().error(
-                f'{n - 1} other publisher(s) on {self._hw[0].topic_name}: another driver (or '
-                'a replay) commands this drive; the drive obeys whichever effort comes last')
-        elif n <= 1 < self._rivals:
-            self.get_logger().info(f'{self._hw[0].topic_name}: the other publisher is gone')
-        self._rivals = n
+                f'{n - 1} other publisher(s) on {topic}: another driver (or a replay) commands '
+                'this drive; the drive obeys whichever effort comes last')
+        elif n <= 1 < ch.rivals:
+            self.get_logger().info(f'{topic}: the other publisher is gone')
+        ch.rivals = n
         return n
 
     def _publish_diagnostics(self) -> None:
-        if self._ctrl is None:
+        if self._loop is None:
             return
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        name = f'{self.get_fully_qualified_name()}: DSDM driver'
-        arr.status = [diagnostic_status(name, self.get_namespace(), self.diagnostics_values())]
+        fqn = self.get_fully_qualified_name()
+        window = loop_window(self._loop, self._loop.drv.control_rate)   # once: one loop
+        for ch in self._loop.channels:
+            name = f'{fqn}: DSDM driver' + (f' {ch.name}' if ch.name else '')
+            hw = self.get_namespace() + (f'/{ch.name}' if ch.name else '')
+            arr.status.append(diagnostic_status(name, hw.replace('//', '/'),
+                                                self.diagnostics_values(ch, window)))
         self._diag_pub.publish(arr)
 
     def close(self) -> None:
@@ -352,7 +479,7 @@ class DriverNode(LifecycleNode):
             self.teardown()
         except Exception:  # noqa: BLE001 - shutting down anyway
             pass
-        flush_publishers(self.context, [self._state_pub], 3.0)
+        flush_publishers(self.context, [a.state_pub for a in self._app], 3.0)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from .counters import Counters
 from .estimator import VelocityEstimator
 
 __all__ = ['FeedbackMonitor', 'FEEDBACK_ACCEPTED', 'FEEDBACK_DUPLICATE', 'FEEDBACK_REJECTED',
-           'REORDER_WINDOW', 'REJECT_WINDOW']
+           'REORDER_WINDOW', 'REJECT_WINDOW', 'drive_lost_its_driver']
 
 FEEDBACK_ACCEPTED = 0
 FEEDBACK_DUPLICATE = 1   # same sequence as the last sample (lockstep re-publication): re-answer
@@ -265,3 +265,17 @@ class FeedbackMonitor:
             self.w1_pred = w1
             self.residual.reset()
         self.q1, self.w1, self.q2, self.w2 = m1_position, w1, m2_position, w2
+
+
+def drive_lost_its_driver(model, drv, w1: float, w2: float, drive_enabled: bool,
+                          effort_sequence: int):
+    """(lost, w_o): the first feedback sample shows the drive disabled while the plant moves
+    after it had applied another driver's answers (effort_sequence > 0: its effort watchdog
+    tripped, a previous driver stopped answering under way). Disabled at rest, e.g. a cold
+    start, is taken over as usual; so is a drive that never applied an answer to one of its
+    samples (effort_sequence -1, or 0: the efforts a starting driver sends before its first
+    sample carry feedback_sequence 0, and a realtime drive applies them with the torque off)."""
+    w_o = model.output_velocity(w1, w2) if math.isfinite(w1) and math.isfinite(w2) else 0.0
+    moving = abs(w_o) >= max(drv.contact_min_speed, 0.05) or \
+        (math.isfinite(w1) and abs(w1) >= drv.w_eps)
+    return (not drive_enabled and moving and effort_sequence > 0), w_o

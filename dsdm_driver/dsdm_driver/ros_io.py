@@ -198,10 +198,11 @@ class OutputSender:
     `_make_gil_free_publish`). The loop, its watchdog and its fail-safe decision keep their
     timing; only the messages wait.
 
-    The effort is latest-wins (a drive wants the newest, a replaced one is counted in
-    `replaced`); the other messages (State, JointState, as serialized bytes) are kept in order
-    in a bounded queue (`dropped` counts the oldest ones pushed out when it is full). The
-    effort of a cycle goes out before that cycle's state.
+    The effort is latest-wins per effort publisher (a drive wants the newest, a replaced one is
+    counted in `replaced`; one sender serves every actuator of a driver, each with its own
+    effort publisher); the other messages (State, JointState, as serialized bytes) are kept in
+    order in a bounded queue (`dropped` counts the oldest ones pushed out when it is full). The
+    efforts of a cycle go out before that cycle's states.
     """
 
     SLOW_PUBLISH_S = 0.1   # a publish this long is reported through on_slow(seconds)
@@ -212,7 +213,7 @@ class OutputSender:
         self._thread_setup = thread_setup     # called first in the thread (its scheduling)
         self._on_slow = on_slow
         self._cv = threading.Condition(threading.Lock())
-        self._effort = None
+        self._efforts = {}           # effort publisher -> the newest effort not yet sent
         self._queue = collections.deque()
         self._max_queued = max_queued
         self._run = True
@@ -226,13 +227,15 @@ class OutputSender:
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, effort, others=()) -> None:
-        """effort: serialized ActuatorEffort (or None); others: (publisher, data) pairs."""
+    def submit(self, effort, others=(), effort_publisher=None) -> None:
+        """effort: serialized ActuatorEffort (or None) for `effort_publisher` (None: the one
+        given at construction); others: (publisher, data) pairs."""
         with self._cv:
             if effort is not None:
-                if self._effort is not None:
+                pub = self._effort_pub if effort_publisher is None else effort_publisher
+                if pub in self._efforts:
                     self.replaced += 1
-                self._effort = effort
+                self._efforts[pub] = effort
             q = self._queue
             for item in others:
                 if len(q) >= self._max_queued:
@@ -270,14 +273,17 @@ class OutputSender:
         cv, q = self._cv, self._queue
         while True:
             with cv:
-                while self._effort is None and not q and self._run:
+                while not self._efforts and not q and self._run:
                     cv.wait()
-                effort, self._effort = self._effort, None
+                efforts = None
+                if self._efforts:
+                    efforts, self._efforts = self._efforts, {}
                 item = q.popleft() if q else None
-            if effort is None and item is None:
+            if efforts is None and item is None:
                 return                      # stopped and drained
-            if effort is not None:
-                self._publish(self._effort_pub, effort)
+            if efforts is not None:
+                for pub, effort in efforts.items():
+                    self._publish(pub, effort)
             if item is not None:
                 self._publish(*item)
 

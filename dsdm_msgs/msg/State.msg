@@ -30,6 +30,7 @@ uint8 FAULT_M1_TORQUE_LOST = 9        # M1 does not give its torque (M1-port res
 uint8 FAULT_M2_TORQUE_LOST = 10       # M2 does not give its torque (M1-port residual)
 uint8 FAULT_TORQUE_LOST = 11          # M1 or M2 does not give its torque (which one unclear)
 uint8 FAULT_SYNC_TIMEOUT = 12         # down-shift not synchronised in sync_timeout (policy fault)
+uint8 FAULT_ROBOT_ESTOP = 13          # another joint of this driver faulted (driver.estop_all_joints)
 
 # fault_reaction: what the driver does while faulted
 uint8 REACTION_NONE = 0        # no fault
