@@ -116,3 +116,28 @@ def test_sim_packers_match_the_messages():
     for f, v in zip(cdr.TRUTH.fields, core.truth_values()):
         assert _same(getattr(t, f), v), f
     assert deserialize_message(core.clock(), Clock).clock.nanosec == 1_000_000
+
+
+@pytest.mark.parametrize('names', [['dsdm_joint', 'dsdm_joint_mode'], ['a'],
+                                   ['shoulder', 'elbow', 'wrist', 'shoulder_mode',
+                                    'elbow_mode', 'wrist_mode']])
+def test_joint_state_codec_reads_back_as_rclpy_does(names):
+    """The ros2_control states (cdr.JointStateCodec) deserialise to the message rclpy would
+    have written (byte equality does not hold: Fast DDS leaves its padding bytes unset)."""
+    import math
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from dsdm_driver.cdr import JointStateCodec
+    n = len(names)
+    pos = [0.25 * i - 1.0 for i in range(n)]
+    vel = [math.nan] * n
+    eff = [1.5 * i for i in range(n)]
+    got = deserialize_message(JointStateCodec(names).pack(12 * 10 ** 9 + 345, pos, vel, eff),
+                              JointState)
+    want = JointState(name=names, position=pos, velocity=vel, effort=eff)
+    want.header.stamp.sec, want.header.stamp.nanosec = 12, 345
+    assert len(serialize_message(want)) == len(JointStateCodec(names).pack(0, pos, vel, eff))
+    assert got.header.stamp == want.header.stamp and got.header.frame_id == ''
+    assert list(got.name) == names
+    assert list(got.position) == pos and list(got.effort) == eff
+    assert all(math.isnan(v) for v in got.velocity) and len(got.velocity) == n

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import pytest
 
@@ -56,6 +57,13 @@ def _robot_file(tmp_path, extra_sim: str = '') -> str:
         fault_periods: 60
 {extra_sim}''')
     return str(robot)
+
+
+def _matched(probe, plugin):
+    """Each reader of the test sees the driver's writer, and the driver its commands."""
+    subs = list(probe.subs.values()) + ([plugin.sub] if plugin else [])
+    return [lambda: all(s.get_publisher_count() >= 1 for s in subs),
+            *([lambda: plugin.pub.get_subscription_count() >= 1] if plugin else [])]
 
 
 class _Plugin:
@@ -130,12 +138,16 @@ def _commands(t: float) -> dict:
             'wrist_mode/position': 1.0}
 
 
-def _start_robot(procs, namespace, robot, steps=STEPS, driver_args=()):
+def _start_robot(procs, namespace, robot, steps=STEPS, driver_args=(), matched=()):
+    """The driver, then (once `matched` - the test's readers and writers - see it: the whole
+    lockstep run takes about a second, shorter than discovery on a busy host) the sim."""
     common = ['--ros-args', '-r', f'__ns:={namespace}', '-p', f'params_file:={robot}']
     drv = procs.start([executable('dsdm_driver', 'node'), *common,
                        '-p', 'driver.pacing:=feedback', '-p', 'use_sim_time:=true',
                        '-p', 'driver.feedback_wall_timeout:=60.0', *driver_args],
                       name='robot_driver')
+    wait_for(lambda: all(m() for m in matched), 60, what="the driver's topics matched")
+    time.sleep(0.5)          # both ends of each match (discovery runs both ways)
     sim = procs.start([executable('dsdm_sim_node', 'node'), '--max-steps', str(steps),
                        '--wait-for', 'robot_joint_states=1', *common,
                        '-p', 'sim.pacing:=lockstep'], name='robot_sim')
@@ -152,7 +164,7 @@ def test_three_joints_through_the_ros2_control_topics(procs, namespace, tmp_path
                   clock_topic='shoulder', node_name='robot_probe')
     plugin = _Plugin(probe.node, _commands)
     try:
-        drv, sim = _start_robot(procs, namespace, robot)
+        drv, sim = _start_robot(procs, namespace, robot, matched=_matched(probe, plugin))
         rc = sim.wait(120)
         assert rc == 0, procs.log(sim)[-3000:]
         wait_for(lambda: probe.count('shoulder') and
@@ -231,7 +243,8 @@ def test_the_plugins_default_threshold_stops_a_held_command_and_is_reported(proc
         'shoulder_mode/position': 1.0, 'elbow_mode/position': 1.0,
         'wrist_mode/position': 1.0}, threshold=1e-5)
     try:
-        drv, sim = _start_robot(procs, namespace, robot, steps=300)
+        drv, sim = _start_robot(procs, namespace, robot, steps=300,
+                                matched=_matched(probe, plugin))
         assert sim.wait(120) == 0, procs.log(sim)[-3000:]
         wait_for(lambda: 'trigger_joint_command_threshold' in procs.log(drv), 30,
                  what="the driver's warning about the stopped command stream (sent "
@@ -259,7 +272,8 @@ def test_the_robot_wide_estop_takes_every_joint_to_its_fail_safe(procs, namespac
     plugin = _Plugin(probe.node, _commands)
     try:
         drv, sim = _start_robot(procs, namespace, robot, steps=600,
-                                driver_args=('-p', 'driver.estop_all_joints:=true'))
+                                driver_args=('-p', 'driver.estop_all_joints:=true'),
+                                matched=_matched(probe, plugin))
         assert sim.wait(120) == 0, procs.log(sim)[-3000:]
         wait_for(lambda: all(probe.count(j) and probe.last(j)[0].phase == K.PHASE_FAULT
                              for j in JOINTS), 30, what='every joint faulted')

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import struct
 
-__all__ = ['Codec', 'NS_PER_S', 'ENCAPSULATION_LE', 'FEEDBACK', 'EFFORT', 'STATE', 'TRUTH',
+__all__ = ['Codec', 'JointStateCodec', 'NS_PER_S', 'ENCAPSULATION_LE', 'FEEDBACK', 'EFFORT', 'STATE', 'TRUTH',
            'CLOCK']
 
 NS_PER_S = 1_000_000_000
@@ -167,3 +167,44 @@ def _codecs():
 
 
 FEEDBACK, EFFORT, STATE, TRUTH, CLOCK = _codecs()
+
+
+class JointStateCodec:
+    """sensor_msgs/JointState with fixed joint names (the driver's ros2_control states): the
+    names and the empty frame_id packed once, then per message the stamp and three float64
+    arrays of len(names) (NaN allowed) in one struct call. Same encoding as Codec (XCDR1 LE,
+    each item aligned to its size relative to the payload); test_cdr.py checks it against
+    rclpy.serialization."""
+
+    def __init__(self, names):
+        names = [n.encode() for n in names]
+        n = len(names)
+        body = bytearray(_U32.pack(1) + b'\x00')         # frame_id '': length 1, the NUL
+        off = 8 + len(body)                              # payload offset after the stamp
+        pad = (-off) % 4
+        body += b'\x00' * pad + _U32.pack(n)
+        off += pad + 4
+        for raw in names:                                # sequence<string>
+            pad = (-off) % 4
+            body += b'\x00' * pad + _U32.pack(len(raw) + 1) + raw + b'\x00'
+            off += pad + 4 + len(raw) + 1
+        self._head = bytes(body)
+        fmt = []
+        for _ in range(3):                               # position, velocity, effort
+            pad = (-off) % 4
+            fmt.append(f'{pad}xI' if pad else 'I')
+            off += pad + 4
+            pad = (-off) % 8 if n else 0
+            if pad:
+                fmt.append(f'{pad}x')
+            fmt.append(f'{n}d')
+            off += pad + 8 * n
+        self._stamp_head = struct.Struct('<iI')
+        self._arrays = struct.Struct('<' + ''.join(fmt))
+        self.n = n
+
+    def pack(self, stamp_ns: int, position, velocity, effort) -> bytes:
+        sec, nsec = divmod(stamp_ns, NS_PER_S)
+        n = self.n
+        return b''.join((ENCAPSULATION_LE, self._stamp_head.pack(sec, nsec), self._head,
+                         self._arrays.pack(n, *position, n, *velocity, n, *effort)))

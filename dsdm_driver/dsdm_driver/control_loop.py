@@ -68,12 +68,16 @@ class ControlLoop:
         self.sender = (OutputSender(self.channels[0].effort_pub, on_slow=self._on_slow_publish,
                                     thread_setup=self._sender_scheduling)
                        if drv.pacing == 'realtime' else None)
+        # realtime: every joint's messages of a cycle go to the sender in one hand-over
+        self._batch = ([], []) if self.sender is not None else None
         for ch in self.channels:
             ch.output.sender = self.sender
+            ch.output.batch = self._batch
         # the ros2_control topics (ros2_control_io.py), when either is configured
         self.ros2c = None
         if drv.ros2_control_commands_topic or drv.ros2_control_states_topic:
             self.ros2c = Ros2ControlIO(node, self.channels, drv, polled, self.sender)
+            self.ros2c.batch = self._batch
         self._faults_seen = 0
         self._running = False
         self._thread = None
@@ -184,6 +188,7 @@ class ControlLoop:
     # ---- the two pacings --------------------------------------------------------------------
     def _run_realtime(self) -> None:
         stats, mono_ns, chans, ros2c = self.stats, time.monotonic_ns, self.channels, self.ros2c
+        batch = self._batch
         self._apply_realtime_scheduling()
         lock = self.phase = PhaseLock(self.drv.control_rate)
         waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
@@ -237,6 +242,10 @@ class ControlLoop:
                 self._spread_faults()
             if ros2c is not None:
                 ros2c.publish(wall_ns)
+            efforts, others = batch
+            self.sender.submit_many(efforts, others)
+            efforts.clear()
+            others.clear()
             stats.add(lock.last_period if lock.last_period == lock.last_period else 0.0,
                       (mono_ns() - start_ns) * 1e-9)
 

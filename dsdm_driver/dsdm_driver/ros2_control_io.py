@@ -30,10 +30,9 @@ import math
 import time
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-from . import conversions as cv
+from .cdr import JointStateCodec
 from .constants import MODE_HIGH_FORCE
 from .joint_topic import JointCommandLayout, JointStateLayout, output_effort_to_motor_torque
 from .ros_io import take_latest
@@ -64,13 +63,15 @@ class Ros2ControlIO:
         if drv.ros2_control_states_topic:
             self.pub = node.create_publisher(JointState, drv.ros2_control_states_topic,
                                              STATES_QOS)
-            msg = self._msg = JointState()
-            msg.name = list(self.states.names)
-            msg.position, msg.velocity, msg.effort = self.states.new_arrays()
+            # packed by cdr.JointStateCodec (names once; ~2 us against ~20 us for rclpy's
+            # serialization of a filled message)
+            self._codec = JointStateCodec(self.states.names)
+            self._arrays = self.states.new_arrays()
             self._values = [(_NAN, _NAN, _NAN, None)] * len(channels)
         self._every = max(1, int(round(drv.control_rate / drv.ros2_control_states_rate)))
         self._cycles = 0
         self.sender = sender
+        self.batch = None                  # realtime: the loop's batch (cycle_output.py)
         self.logger = node.get_logger()
         self.received = 0                  # command messages taken
         self.rejected = 0                  # of them, not decodable
@@ -129,16 +130,18 @@ class Ros2ControlIO:
         self._cycles += 1
         if self._cycles % self._every:
             return
-        msg, vals = self._msg, self._values
+        (pos, vel, eff), vals = self._arrays, self._values
         for i, ch in enumerate(self.channels):
             o = ch.ctrl.out
             vals[i] = (o.output_position, o.output_velocity, o.output_torque, o.mode)
-        self.states.fill(msg.position, msg.velocity, msg.effort, vals)
-        cv.set_stamp_ns(msg.header.stamp, stamp_ns)
-        if self.sender is not None:
-            self.sender.submit(None, [(self.pub, serialize_message(msg))])
+        self.states.fill(pos, vel, eff, vals)
+        data = self._codec.pack(stamp_ns, pos, vel, eff)
+        if self.batch is not None:
+            self.batch[1].append((self.pub, data))
+        elif self.sender is not None:
+            self.sender.submit(None, ((self.pub, data),))
         else:
-            self.pub.publish(msg)
+            self.pub.publish(data)
             self.sent += 1
 
     # ---- executor (1 Hz) --------------------------------------------------------------------

@@ -244,6 +244,23 @@ class OutputSender:
                 q.append(item)
             self._cv.notify()
 
+    def submit_many(self, efforts, others) -> None:
+        """One cycle of several actuators at once (one wake-up of the thread): efforts
+        [(effort publisher, bytes)], others [(publisher, bytes)], sent in that order."""
+        with self._cv:
+            slots = self._efforts
+            for pub, effort in efforts:
+                if pub in slots:
+                    self.replaced += 1
+                slots[pub] = effort
+            q = self._queue
+            for item in others:
+                if len(q) >= self._max_queued:
+                    q.popleft()
+                    self.dropped += 1
+                q.append(item)
+            self._cv.notify()
+
     def _publish(self, pub, data) -> None:
         t0 = time.monotonic()
         if isinstance(pub, Publisher):
