@@ -359,3 +359,38 @@ def test_state_and_diagnostics_are_generated_from_the_counters_record():
     v = DiagnosticsWindow(0.0).values(1.0, None, c, {}, {})
     assert all(n in v for n in names) and v['superseded_commands'] == 3
     assert v['new_superseded_commands'] == 3 and v['fault_name'] == 'NONE'
+
+
+def _residual_faults(lag: int, tell_applied: bool) -> list:
+    """The M1 rotor alone (I1 dw1/dt = tau1 - b1 w1, q2 = 0) under a torque stepping between
+    +-0.08 N*m every 20 periods, the drive applying each effort `lag` periods after the one the
+    residual assumes; the residual told (or not) which effort the drive applied."""
+    faults = Faults()
+    r = TorqueResidual(PP, faults)
+    r.set_params(DP.replace(torque_fault_threshold=0.015))
+    q1 = w1 = 0.0
+    sub = 50
+    history = []
+    for k in range(400):
+        tau = 0.08 if (k // 20) % 2 == 0 else -0.08
+        history.append(tau)
+        r.commanded(tau, 0.0, True, k)                  # the effort answering sample k
+        applied_k = max(0, k - lag)
+        applied = history[applied_k]
+        q_prev, w_prev = q1, w1
+        for _ in range(sub):                            # the period after sample k
+            w1 += (applied - PP.b1 * w1) / PP.i1 * (T / sub)
+            q1 += w1 * (T / sub)
+        if tell_applied:
+            r.applied(applied_k)
+        r.update(K.PHASE_HIGH_SPEED, q1, 0.0, q1 - q_prev, 0.0, T, w_prev, 0.0)
+    return faults
+
+
+def test_torque_residual_integrates_the_effort_the_drive_applied():
+    """A realtime drive applies an effort one period late now and then: the residual must use
+    that effort's torques (the sample's effort_sequence), not the newest command."""
+    assert _residual_faults(0, False) == [] and _residual_faults(0, True) == []
+    for lag in (1, 2, 3):
+        assert _residual_faults(lag, True) == [], lag       # told: no fault
+    assert _residual_faults(3, False)                       # the old way: a spurious fault

@@ -297,6 +297,8 @@ class ShiftController:
             # the drive is not applying what this controller commanded (an effort stalled in
             # DDS, or none yet): the torque residual would compare the wrong torques
             self.residual.reset()
+        # the torques the drive applied over the interval this sample closes (residual.py)
+        self.residual.applied(effort_sequence)
         status = mon.accept(self.machine.phase, t, m1_position, m1_velocity, m2_position,
                             m2_velocity, brake_engaged, brake_sensed, drive_enabled, sequence)
         if status == FEEDBACK_ACCEPTED or mon.held_sample:
@@ -430,7 +432,7 @@ class ShiftController:
             self._a_pred = self.model.hs_accel(w_o, mon.w1, a.tau1, a.tau2, 0.0)[0]
         else:
             self._a_pred = 0.0
-        self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive)
+        self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive, mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)
         return o
 
@@ -582,6 +584,7 @@ class ShiftController:
             self._a_pred = self.model.hs_accel(w_o, mon.w1, a.tau1, a.tau2, 0.0)[0]
         else:
             self._a_pred = 0.0
-        self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive and free)
+        self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive and free,
+                                mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)
         return o

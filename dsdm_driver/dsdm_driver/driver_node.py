@@ -25,8 +25,9 @@ hardware (dsdm/hw/effort, dsdm/hw/feedback) and start the control loop (control_
 answers the hardware with the fail-safe (zero torque, brake engaged) until activated; activate
 = torque enabled (unless ~/enable false); deactivate / cleanup / shutdown = the fail-safe effort
 is published at once. `driver.autostart` configures and activates at start.
-Restart: when the first feedback sample shows the drive disabled while the plant moves (its
-effort watchdog tripped because the previous driver stopped answering under way; its power-off
+Restart: when the first feedback sample shows the drive disabled while the plant moves, after
+it had applied another driver's answers (effort_sequence > 0: its effort watchdog tripped
+because the previous driver stopped answering under way; its power-off
 brake is then closed), the driver comes up with the torque off (~/enable false: fail-safe
 efforts, brake engaged) and stays so until ~/enable true; it then takes over in HIGH_FORCE.
 

@@ -40,11 +40,24 @@ def near_envelope(tau: float, w: float, stall: float, no_load: float) -> bool:
     return tau * w > 0.0 and abs(tau) > 0.9 * stall * (1.0 - abs(w) / no_load)
 
 
+# efforts remembered by the feedback sequence they answer (the drive applies one a few periods
+# late at most: controller.EFFORT_LAG_MAX resets the residual beyond that)
+_APPLIED_RING = 16
+
+
 class TorqueResidual:
     """The residual observer (module doc). The controller tells it the torques it commanded for
-    the interval that ends at the next sample (`commanded`); the feedback monitor feeds it
-    accepted consecutive samples (`update`) and resets it on gaps (`reset`). A residual beyond
-    the threshold calls on_fault(reason, reaction, fault_code)."""
+    the interval that ends at the next sample (`commanded`, with the sequence the effort
+    answers), and with each sample which of those efforts the drive applied over the interval
+    that sample closes (`applied`: its effort_sequence); the feedback monitor feeds it accepted
+    consecutive samples (`update`) and resets it on gaps (`reset`). A residual beyond the
+    threshold calls on_fault(reason, reaction, fault_code).
+
+    Why `applied`: a realtime drive applies an effort one or two periods after the sample it
+    answers, depending on when it arrives; with the commanded torque changing, integrating the
+    newest command instead of the applied one gives a residual of the torque step (seen as
+    spurious M2_TORQUE_LOST faults in a soak with a new command every 20 ms). In lockstep the
+    applied effort is always the newest, so nothing changes there."""
 
     def __init__(self, plant, on_fault):
         self.plant = plant
@@ -61,6 +74,8 @@ class TorqueResidual:
         self.tau1 = 0.0
         self.tau2 = 0.0
         self.torque_on = False
+        self._ring_seq = [-1] * _APPLIED_RING     # the commanded torques by answered sequence
+        self._ring = [(0.0, 0.0, False)] * _APPLIED_RING
 
     def set_params(self, drv) -> None:
         self.threshold = drv.torque_fault_threshold
@@ -77,8 +92,26 @@ class TorqueResidual:
     def reset(self) -> None:
         self._n = 0
 
-    def commanded(self, tau1: float, tau2: float, torque_on: bool) -> None:
+    def commanded(self, tau1: float, tau2: float, torque_on: bool, sequence: int = -1) -> None:
+        """The torques of the effort answering feedback `sequence` (-1: not known)."""
         self.tau1, self.tau2, self.torque_on = tau1, tau2, torque_on
+        if sequence >= 0:
+            i = sequence % _APPLIED_RING
+            self._ring_seq[i] = sequence
+            self._ring[i] = (tau1, tau2, torque_on)
+
+    def applied(self, effort_sequence) -> None:
+        """The drive's effort_sequence of the sample about to be fed (None: not reported: the
+        newest command is taken as applied). An effort this observer was not told about (its
+        torques unknown) restarts the windows."""
+        if effort_sequence is None or effort_sequence < 0:
+            return
+        i = effort_sequence % _APPLIED_RING
+        if self._ring_seq[i] == effort_sequence:
+            self.tau1, self.tau2, self.torque_on = self._ring[i]
+        else:
+            self._n = 0
+            self.torque_on = False
 
     def update(self, phase: int, q1: float, q2: float, dq1: float, dq2: float, dt: float,
                w1: float, w2: float) -> None:
