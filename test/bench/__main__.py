@@ -17,7 +17,10 @@ and jittery: absolute numbers are noise, ratios are the result):
      state) at 1 kHz with no control, the baseline of the driver's CPU per cycle
   3. lockstep throughput of sim + driver (sim steps per second) vs the ping-pong rate
   4. recorder throughput and CPU at 3 x 1 kHz topics vs a take-only process
-  5. scaling: 1, 2 and 4 namespaced realtime actuator pairs at once (CPU per actuator, rates)
+  5. a robot (robot.py): 1, 3 and 6 joints in one driver + one sim process (CPU, driver CPU
+     per joint-cycle, each joint's rate and late periods vs a C loop of the same run) against
+     1, 3 and 6 namespaced driver + sim pairs, and the C floor (c_floor.c: the same take +
+     publish per cycle in C with rcl)
   6. feedback watchdog: the realtime sim SIGKILLed repeatedly (watchdog.py): fail-safe effort
      after the last feedback, vs feedback_timeout + 5 ms (the parameter file's default)
   7. the CDR codec of the 1 kHz messages (cdr.py) vs filling a generated message and
@@ -41,6 +44,7 @@ from tools.processes import executable as _exe
 
 from . import bag as bag_bench
 from . import driver as driver_bench
+from . import robot as robot_bench
 from .cdr import run_cdr_bench
 from .pingpong import run_pingpong
 from .watchdog import run_watchdog
@@ -212,10 +216,10 @@ def main(argv=None) -> int:
     res['lockstep'] = lockstep_sim_driver(3000 if q else 10000, logdir)
     step(f'4/7 recorder at 3 x 1 kHz topics ({5 if q else 10} s, and a take-only baseline)')
     res['recorder'] = bag_bench.run_benchmark(duration=5.0 if q else 10.0)
-    res['scaling'] = []
-    for n in (1, 2, 4):
-        step(f'5/7 scaling: {n} actuator pair(s) at 1 kHz ({5 if q else 10} s)')
-        res['scaling'].append(scaling(n, 5.0 if q else 10.0, logdir))
+    step(f'5/7 a robot of 1 / 3 / 6 joints: one driver + one sim process vs one pair per '
+         f'joint, and the C floor ({5 if q else 10} s each)')
+    res['robot'] = robot_bench.run_robot_bench((1, 3, 6), 5.0 if q else 10.0, logdir)
+    res['scaling'] = res['robot']['pairs']
     kills = 3 if q else 10
     step(f'6/7 feedback watchdog: the realtime sim killed {kills} times (the default '
          'feedback_timeout)')
@@ -322,6 +326,20 @@ def main(argv=None) -> int:
     rows.append(('  driver-measured silence p50 / max [ms]; spurious trips',
                  f"{_f(1e3 * wd['silence_p50_s'])} / {_f(1e3 * wd['silence_max_s'])}; "
                  f"{wd['spurious_faults_before_kill']}", '', '', ''))
+    for s in res['robot']['shared']:
+        n = s['joints']
+        floor = next((f for f in res['robot']['c_floor'] if f.get('joints') == n), {})
+        rows.append((f"{n} joint(s) in one driver + one sim: CPU [core], driver us/joint-cycle",
+                     f"{_f(s['total_cpu_fraction'], '{:.2f}')} (driver "
+                     f"{_f(s['driver_cpu_fraction'], '{:.2f}')}), "
+                     f"{_f(s['driver_cpu_per_joint_cycle_us'], '{:.0f}')}",
+                     f"C floor {_f(floor.get('cpu_per_joint_cycle_us'), '{:.0f}')} us",
+                     f"{_f(s['driver_cpu_per_joint_cycle_us'] / floor['cpu_per_joint_cycle_us'], '{:.2f}')}x"
+                     if floor.get('cpu_per_joint_cycle_us') else '', '<= 1 core (3)'))
+        rows.append((f"  {n} joint(s): lowest joint rate [Hz], late periods [%]",
+                     f"{_f(s['rate_hz_min'])}, {_f(100 * s['late_fraction_max'], '{:.2f}')}",
+                     f"C loop {_f(100 * s['baseline_late_fraction'], '{:.2f}')} %",
+                     f"{_f(s['late_ratio_to_c'], '{:.2f}')}x", '>= 990, <= 2x C'))
     for s in res['scaling']:
         rows.append((f"{s['pairs']} pair(s): CPU per actuator [% core], min rates [Hz]",
                      f"{_f(100 * s['cpu_fraction_per_actuator'])} % "

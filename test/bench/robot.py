@@ -1,0 +1,246 @@
+"""A robot of N DSDM joints at 1 kHz real time: one driver + one sim process for all joints
+(`actuators`) against one process pair per joint, and the physical limit of this stack.
+
+    python -m bench.robot [--joints 1,3,6] [--duration 10] [--json FILE]     (from test/)
+
+For each N (issue 13's bench table):
+  shared    one realtime driver and one realtime sim hosting N joints (elbow-style: the odd
+            joints get their own HS ratio, plant.r1 30), idle commands (tau_d 0); a C
+            clock_nanosleep loop runs alongside (driver.py's baseline). Per joint, from the
+            driver's own /diagnostics: achieved rate and late-period fraction (> 1.1 periods)
+            of the loop; the processes' CPU (fraction of a core); the driver's CPU per joint-
+            cycle [us] (its CPU / (cycles x N)).
+  pairs     N namespaced driver + sim pairs (`bench.__main__.scaling`): CPU and lowest rate.
+  C floor   bench/c_floor.c against the shared sim of N joints: per cycle, take each joint's
+            feedback and publish its effort and state as serialized messages with rcl. What
+            the same DDS traffic costs without Python: the floor of the driver's CPU.
+Absolute figures are noise on these 2-core VMs: read the ratios to the C loop of the same run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+from tools import processes as P
+
+from . import c_floor
+from .driver import _compile_baseline
+
+__all__ = ['run_shared', 'run_c_floor', 'run_robot_bench', 'joint_names']
+
+ODD_R1 = 30.0          # [-] HS ratio of every second joint: a robot of different joints
+
+
+def joint_names(n: int) -> list[str]:
+    return [f'j{i}' for i in range(n)]
+
+
+def _ratio_args(joints) -> list[str]:
+    out = []
+    for i, j in enumerate(joints):
+        if i % 2:
+            out += ['-p', f'{j}.plant.r1:={ODD_R1}']
+    return out
+
+
+class _JointDiagnostics:
+    """Each joint's newest /diagnostics values (the driver's own 1 Hz self-measurement)."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._own = not rclpy.ok()
+        if self._own:
+            rclpy.init()
+        self.node = rclpy.create_node('bench_robot_diagnostics')
+        self.values = {}               # status name -> [{key: value}, ...] (every report)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 100)
+
+    def _on(self, msg):
+        for st in msg.status:
+            self.values.setdefault(st.name, []).append({v.key: v.value for v in st.values})
+
+    def spin_for(self, seconds):
+        import rclpy
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def close(self):
+        import rclpy
+        self.node.destroy_node()
+        if self._own:
+            rclpy.try_shutdown()
+
+
+def _f(kv, key):
+    try:
+        return float(kv[key])
+    except (KeyError, ValueError):
+        return math.nan
+
+
+def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
+               rate: float = 1000.0) -> dict:
+    """N joints in one driver + one sim process (module doc)."""
+    joints = joint_names(n)
+    ns = f'/bench_robot{os.getpid()}_{n}'
+    act = ['-p', f'actuators:=[{", ".join(joints)}]']
+    ros = ['--ros-args', '-r', f'__ns:={ns}', *act, *_ratio_args(joints)]
+    sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 8.0}',
+                   *ros, '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0'],
+                  os.path.join(logdir, f'robot{n}_sim.log'))
+    drv = P.start([P.executable('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
+                   '-p', 'driver.auto_downshift_on_contact:=false'],
+                  os.path.join(logdir, f'robot{n}_driver.log'))
+    diag = _JointDiagnostics()
+    try:
+        diag.spin_for(4.0)                     # start-up, discovery, the drives answering
+        diag.values.clear()
+        base = subprocess.Popen([baseline_exe, str(rate), str(duration)],
+                                stdout=subprocess.PIPE, text=True)
+        cpu0 = (P.cpu_seconds(drv.pid), P.cpu_seconds(sim.pid))
+        t0 = time.monotonic()
+        while base.poll() is None and time.monotonic() - t0 < duration + 30.0:
+            diag.spin_for(0.2)
+        window = time.monotonic() - t0
+        cpu1 = (P.cpu_seconds(drv.pid), P.cpu_seconds(sim.pid))
+        out, _ = base.communicate(timeout=30.0)
+        baseline = json.loads(out)
+        per_joint = {}
+        for name, reports in diag.values.items():
+            joint = name.rsplit(' ', 1)[-1] if n > 1 else joints[0]
+            if joint not in joints or len(reports) < 2:
+                continue
+            body = reports[1:]                 # the first report's window began before t0
+            rates = [_f(kv, 'achieved_rate_hz') for kv in body]
+            late = [_f(kv, 'late_fraction') for kv in body]
+            per_joint[joint] = {
+                'rate_hz_mean': sum(rates) / len(rates),
+                'rate_hz_min': min(rates),
+                'late_fraction': sum(late) / len(late),
+                'faults': int(_f(body[-1], 'faults')),
+                'cycles': int(_f(body[-1], 'cycles')) - int(_f(reports[0], 'cycles')),
+                'window_s': len(body) * 1.0,
+            }
+    finally:
+        diag.close()
+        P.reap(drv, 10.0)
+        P.reap(sim, 10.0)
+    drv_cpu, sim_cpu = ((b - a) / window for a, b in zip(cpu0, cpu1))
+    cycles = [v['cycles'] / v['window_s'] for v in per_joint.values()]
+    cyc_rate = sum(cycles) / len(cycles) if cycles else math.nan
+    base_late = baseline['late'] / max(1, baseline['periods'])
+    lates = [v['late_fraction'] for v in per_joint.values()]
+    return {
+        'joints': n, 'window_s': window, 'per_joint': per_joint,
+        'joints_reporting': len(per_joint),
+        'driver_cpu_fraction': drv_cpu, 'sim_cpu_fraction': sim_cpu,
+        'total_cpu_fraction': drv_cpu + sim_cpu,
+        'driver_cpu_per_joint_cycle_us': 1e6 * drv_cpu / (cyc_rate * n) if cycles else math.nan,
+        'sim_cpu_per_joint_cycle_us': 1e6 * sim_cpu / (rate * n),
+        'rate_hz_min': min((v['rate_hz_mean'] for v in per_joint.values()), default=math.nan),
+        'late_fraction_max': max(lates, default=math.nan),
+        'baseline_late_fraction': base_late,
+        'late_ratio_to_c': (max(lates) / base_late if lates and base_late > 0 else math.nan),
+        'baseline_rate_hz': baseline['rate_hz'],
+    }
+
+
+def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0) -> dict:
+    """bench/c_floor.c against a realtime sim of N joints: the DDS traffic without Python."""
+    joints = joint_names(n)
+    ns = f'/bench_cfloor{os.getpid()}_{n}'
+    sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 40.0}',
+                   '--ros-args', '-r', f'__ns:={ns}', '-p', f'actuators:=[{", ".join(joints)}]',
+                   *_ratio_args(joints), '-p', 'sim.pacing:=realtime',
+                   '-p', 'sim.effort_timeout:=10.0'], os.path.join(logdir, f'cfloor{n}_sim.log'))
+    try:
+        time.sleep(2.0)
+        r = c_floor.run(ns, joints, duration, rate, wait=30.0)
+    finally:
+        P.reap(sim, 10.0)
+    return r
+
+
+def run_robot_bench(counts=(1, 3, 6), duration: float = 10.0, logdir: str | None = None,
+                    pairs: bool = True) -> dict:
+    from .__main__ import scaling
+    logdir = logdir or tempfile.mkdtemp(prefix='dsdm_robot_')
+    tmp = tempfile.mkdtemp(prefix='dsdm_robot_c_')
+    baseline_exe = _compile_baseline(tmp)
+    res = {'shared': [], 'pairs': [], 'c_floor': []}
+    for n in counts:
+        print(f'[bench.robot] {n} joint(s) in one driver + one sim process ({duration:g} s)',
+              flush=True)
+        res['shared'].append(run_shared(n, duration, logdir, baseline_exe))
+        print(f'[bench.robot] C floor, {n} joint(s)', flush=True)
+        try:
+            res['c_floor'].append(run_c_floor(n, duration, logdir))
+        except (RuntimeError, subprocess.SubprocessError) as e:
+            res['c_floor'].append({'joints': n, 'error': str(e)})
+        if pairs:
+            print(f'[bench.robot] {n} driver + sim pair(s) ({duration:g} s)', flush=True)
+            res['pairs'].append(scaling(n, duration, logdir))
+    return res
+
+
+def _fmt(x, spec='{:.1f}'):
+    return spec.format(x) if isinstance(x, (int, float)) and math.isfinite(x) else '-'
+
+
+def table(res: dict) -> str:
+    rows = ['| joints | one driver + one sim: CPU (driver + sim) | driver µs per joint-cycle '
+            '| lowest joint rate | late periods, worst joint / C loop | C floor µs per '
+            'joint-cycle | one pair per joint: CPU, lowest driver rate |',
+            '|---|---|---|---|---|---|---|']
+    pairs = {p['pairs']: p for p in res.get('pairs', [])}
+    floors = {f.get('joints'): f for f in res.get('c_floor', [])}
+    for s in res['shared']:
+        n = s['joints']
+        p, c = pairs.get(n), floors.get(n, {})
+        pair = (f"{_fmt(p['cpu_fraction_per_actuator'] * n, '{:.2f}')} core, "
+                f"{_fmt(p['driver_rate_hz_min'])} Hz" if p else '-')
+        rows.append(
+            f"| {n} | {_fmt(s['total_cpu_fraction'], '{:.2f}')} core "
+            f"({_fmt(s['driver_cpu_fraction'], '{:.2f}')} + "
+            f"{_fmt(s['sim_cpu_fraction'], '{:.2f}')}) "
+            f"| {_fmt(s['driver_cpu_per_joint_cycle_us'], '{:.0f}')} "
+            f"| {_fmt(s['rate_hz_min'])} Hz "
+            f"| {_fmt(100 * s['late_fraction_max'], '{:.2f}')} % / "
+            f"{_fmt(100 * s['baseline_late_fraction'], '{:.2f}')} % "
+            f"(×{_fmt(s['late_ratio_to_c'], '{:.2f}')}) "
+            f"| {_fmt(c.get('cpu_per_joint_cycle_us'), '{:.0f}')} | {pair} |")
+    return '\n'.join(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='python -m bench.robot', description=__doc__.split('\n\n')[0])
+    ap.add_argument('--joints', default='1,3,6', help='joint counts, comma-separated')
+    ap.add_argument('--duration', type=float, default=10.0, help='seconds per run')
+    ap.add_argument('--no-pairs', action='store_true', help='skip the one-pair-per-joint runs')
+    ap.add_argument('--json', help='write the figures to this file')
+    ap.add_argument('--logs', help='keep the node logs in this directory')
+    a = ap.parse_args(argv)
+    try:
+        counts = tuple(int(x) for x in a.joints.split(',') if x)
+    except ValueError:
+        ap.error(f'--joints: expected numbers like 1,3,6, got {a.joints!r}')
+    if a.logs:
+        os.makedirs(a.logs, exist_ok=True)
+    res = run_robot_bench(counts, a.duration, a.logs, not a.no_pairs)
+    print(table(res))
+    if a.json:
+        with open(a.json, 'w') as f:
+            json.dump(res, f, indent=1)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
