@@ -5,7 +5,7 @@
 #
 # Joints and units:
 #   shoulder, elbow, wrist    command effort [N*m] = desired torque at the actuator OUTPUT
-#                             (the driver divides by R_k of the commanded mode: Command.torque is
+#                             (the driver divides by R_k of the mode in force: Command.torque is
 #                             motor-side); states position [rad], velocity [rad/s], effort [N*m],
 #                             all at the output
 #   <j>_mode                  command position = desired mode: 1.0 = HIGH_SPEED (brake open, ratio

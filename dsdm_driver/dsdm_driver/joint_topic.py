@@ -17,9 +17,10 @@ Joints (issue 13). For each actuator `<j>` of the driver (`actuators`, e.g. shou
                     state interface   `position` mode in force (State.mode) as 1.0 / 2.0
 
 The output torque is converted to the motor-side Command.torque by the driver:
-output_effort_to_motor_torque(effort, R_k) = effort / R_k, with R_k the ratio of the mode that
-goes into the same Command (Command.torque is the motor-side torque of the motor active in
-Command.mode, and the output torque is R_k * Command.torque).
+output_effort_to_motor_torque(effort, R_k) = effort / R_k, with R_k the ratio of the mode in
+force (the output torque is R_k * Command.torque in the mode the actuator is in; so the effort
+stays the output torque across a shift, an automatic down-shift on contact included, which
+latches HIGH_FORCE while the plugin keeps commanding HIGH_SPEED: ros2_control_io.py).
 
 Commands: plugin -> driver, topic `joint_commands_topic` (default `/robot_joint_commands`)
 -----------------------------------------------------------------------------------------------

@@ -230,19 +230,8 @@ class OutputSender:
     def submit(self, effort, others=(), effort_publisher=None) -> None:
         """effort: serialized ActuatorEffort (or None) for `effort_publisher` (None: the one
         given at construction); others: (publisher, data) pairs."""
-        with self._cv:
-            if effort is not None:
-                pub = self._effort_pub if effort_publisher is None else effort_publisher
-                if pub in self._efforts:
-                    self.replaced += 1
-                self._efforts[pub] = effort
-            q = self._queue
-            for item in others:
-                if len(q) >= self._max_queued:
-                    q.popleft()
-                    self.dropped += 1
-                q.append(item)
-            self._cv.notify()
+        pub = self._effort_pub if effort_publisher is None else effort_publisher
+        self.submit_many(((pub, effort),) if effort is not None else (), others)
 
     def submit_many(self, efforts, others) -> None:
         """One cycle of several actuators at once (one wake-up of the thread): efforts
