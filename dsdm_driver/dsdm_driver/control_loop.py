@@ -76,30 +76,13 @@ class ControlLoop:
         # the ros2_control topics (ros2_control_io.py), when either is configured
         self.ros2c = None
         if drv.ros2_control_commands_topic or drv.ros2_control_states_topic:
-            self.ros2c = Ros2ControlIO(node, self.channels, drv, polled, self.sender)
+            self.ros2c = Ros2ControlIO(node, self.channels, drv, polled)
             self.ros2c.batch = self._batch
         self._faults_seen = 0
         self._running = False
         self._thread = None
         self.phase = None                  # realtime pacing: the PhaseLock (its counters)
         self.scheduling = 'normal (feedback pacing)'   # the control thread's policy, in words
-
-    # the first (or only) joint: what single-actuator callers and tests read
-    @property
-    def output(self):
-        return self.channels[0].output
-
-    @property
-    def torque_enabled(self) -> bool:
-        return self.channels[0].torque_enabled
-
-    @property
-    def samples(self) -> int:
-        return self.channels[0].samples
-
-    @property
-    def drive_answers(self) -> bool:
-        return self.channels[0].drive_answers
 
     # ---- the thread -------------------------------------------------------------------------
     def start(self) -> None:
@@ -215,6 +198,7 @@ class ControlLoop:
                 continue
             fresh = min(ch.pending_n for ch in chans) if complete else 0
             missed = lock.cycle(start_ns, fresh)
+            period = lock.last_period if lock.last_period == lock.last_period else 0.0
             wall_ns = self._ros_now_ns()
             offset = wall_ns * 1e-9 - t
             enable = self.active()
@@ -235,7 +219,6 @@ class ControlLoop:
                         ch.feedback(t, fb)
                         ch.fb_stamp_ns = fb[0]
                 out = ch.ctrl.step(t, ch.enabled(enable))
-                period = lock.last_period if lock.last_period == lock.last_period else 0.0
                 ch.publish_cycle(out, wall_ns, ch.fb_stamp_ns or wall_ns, period,
                                  (mono_ns() - start_ns) * 1e-9)
             if self.estop_all:
@@ -246,8 +229,7 @@ class ControlLoop:
             self.sender.submit_many(efforts, others)
             efforts.clear()
             others.clear()
-            stats.add(lock.last_period if lock.last_period == lock.last_period else 0.0,
-                      (mono_ns() - start_ns) * 1e-9)
+            stats.add(period, (mono_ns() - start_ns) * 1e-9)
 
     def _sender_scheduling(self) -> None:
         # the sender thread carries the efforts: the control thread's scheduling, no memory

@@ -39,7 +39,7 @@ class CycleOutput:
         self._state_phase = -1             # the phase of the last State published
         self.sender = sender          # realtime: the loop's OutputSender; feedback: None
         # realtime: the loop's ([(effort pub, bytes)], [(pub, bytes)]) of this cycle, which it
-        # hands to the sender in one go for every joint (None: submitted here)
+        # hands to its sender in one go for every joint; feedback pacing (None): in line
         self.batch = None
 
     def publish(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,
@@ -62,20 +62,14 @@ class CycleOutput:
         joint = self.cycles % self._joint_every == 0
         if joint:
             cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
-        tx = self.sender
-        if tx is not None:
-            batch = self.batch
-            if batch is not None:
-                batch[0].append((self.effort_pub, eb))
-                others = batch[1]
-            else:
-                others = []
+        batch = self.batch
+        if batch is not None:
+            batch[0].append((self.effort_pub, eb))
+            others = batch[1]
             if sb is not None:
                 others.append((self.state_pub, sb))
             if joint:   # serialized here: the message object is reused next time
                 others.append((self.joint_pub, serialize_message(self._joint_msg)))
-            if batch is None:
-                tx.submit(eb, others, self.effort_pub)
         else:
             self.effort_pub.publish(eb)
             self.sent_effort += 1

@@ -37,7 +37,7 @@ class JointChannel:
     publishers and its command and feedback subscriptions; logger: the node's logger."""
 
     def __init__(self, name, ctrl, drv, handoff, effort_pub, state_pub, joint_pub, cmd_sub,
-                 fb_sub, logger, torque_enabled: bool = True, sender=None):
+                 fb_sub, logger, torque_enabled: bool = True):
         self.name = name
         self.ctrl = ctrl
         self.drv = drv
@@ -50,7 +50,8 @@ class JointChannel:
         # the joint's name in sensor_msgs/JointState: the actuator's (driver.joint_name for
         # the single, unnamed actuator)
         self.joint = name or drv.joint_name
-        self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub, sender,
+        # (realtime: the loop gives it its sender and batch)
+        self.output = CycleOutput(ctrl, drv, effort_pub, state_pub, joint_pub,
                                   joint_name=self.joint)
         self._cmds = []
         self.samples = 0                   # feedback samples decoded

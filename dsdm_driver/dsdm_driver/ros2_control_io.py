@@ -50,7 +50,7 @@ class Ros2ControlIO:
     """The two topics for the loop's channels (module doc). Created on configure; `take` and
     `publish` run in the control thread, `check` in the executor (1 Hz)."""
 
-    def __init__(self, node, channels, drv, polled, sender=None):
+    def __init__(self, node, channels, drv, polled):
         self.channels = channels
         self.joints = [ch.joint for ch in channels]
         self.commands = JointCommandLayout(self.joints, nan_means_unset=True)
@@ -70,7 +70,6 @@ class Ros2ControlIO:
             self._values = [(_NAN, _NAN, _NAN, None)] * len(channels)
         self._every = max(1, int(round(drv.control_rate / drv.ros2_control_states_rate)))
         self._cycles = 0
-        self.sender = sender
         self.batch = None                  # realtime: the loop's batch (cycle_output.py)
         self.logger = node.get_logger()
         self.received = 0                  # command messages taken
@@ -136,10 +135,8 @@ class Ros2ControlIO:
             vals[i] = (o.output_position, o.output_velocity, o.output_torque, o.mode)
         self.states.fill(pos, vel, eff, vals)
         data = self._codec.pack(stamp_ns, pos, vel, eff)
-        if self.batch is not None:
+        if self.batch is not None:         # realtime: the loop's sender takes it
             self.batch[1].append((self.pub, data))
-        elif self.sender is not None:
-            self.sender.submit(None, ((self.pub, data),))
         else:
             self.pub.publish(data)
             self.sent += 1

@@ -107,21 +107,24 @@ def io_floor(duration: float, logdir: str) -> dict:
 
 
 class _Diagnostics:
-    """The drivers' own achieved rates, from their 1 Hz /diagnostics."""
+    """The drivers' own figures from their 1 Hz /diagnostics: `rates` {hardware id: the newest
+    achieved rate}, `values` {status name: [{key: value} of every report]}."""
 
-    def __init__(self):
+    def __init__(self, node_name: str = 'bench_diagnostics'):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         self._own = not rclpy.ok()
         if self._own:
             rclpy.init()
-        self.node = rclpy.create_node('bench_diagnostics')
+        self.node = rclpy.create_node(node_name)
         self.rates = {}
+        self.values = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 100)
 
     def _on(self, msg):
         for st in msg.status:
             kv = {v.key: v.value for v in st.values}
+            self.values.setdefault(st.name, []).append(kv)
             if 'achieved_rate_hz' in kv:
                 self.rates[st.hardware_id or st.name] = float(kv['achieved_rate_hz'])
 

@@ -49,36 +49,6 @@ def _ratio_args(joints) -> list[str]:
     return out
 
 
-class _JointDiagnostics:
-    """Each joint's newest /diagnostics values (the driver's own 1 Hz self-measurement)."""
-
-    def __init__(self):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        self._own = not rclpy.ok()
-        if self._own:
-            rclpy.init()
-        self.node = rclpy.create_node('bench_robot_diagnostics')
-        self.values = {}               # status name -> [{key: value}, ...] (every report)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on, 100)
-
-    def _on(self, msg):
-        for st in msg.status:
-            self.values.setdefault(st.name, []).append({v.key: v.value for v in st.values})
-
-    def spin_for(self, seconds):
-        import rclpy
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            rclpy.spin_once(self.node, timeout_sec=0.05)
-
-    def close(self):
-        import rclpy
-        self.node.destroy_node()
-        if self._own:
-            rclpy.try_shutdown()
-
-
 def _f(kv, key):
     try:
         return float(kv[key])
@@ -99,7 +69,8 @@ def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
     drv = P.start([P.executable('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
                    '-p', 'driver.auto_downshift_on_contact:=false'],
                   os.path.join(logdir, f'robot{n}_driver.log'))
-    diag = _JointDiagnostics()
+    from .__main__ import _Diagnostics
+    diag = _Diagnostics('bench_robot_diagnostics')
     try:
         diag.spin_for(4.0)                     # start-up, discovery, the drives answering
         diag.values.clear()
