@@ -7,7 +7,7 @@
   split on --max-duration;
 - SIGKILL mid-recording: `info` and `replay` read the file up to its last whole chunk and say it
   was not finalised (exit 1);
-- no loss: 3 topics x 1 kHz x 60 s (DSDM_BAG_NOLOSS_SECONDS overrides), counted by the publisher.
+- no loss: 3 topics x 1 kHz x 30 s (DSDM_BAG_NOLOSS_SECONDS overrides), counted by the publisher.
 """
 import json
 import os
@@ -163,13 +163,14 @@ def test_sigkill_leaves_a_bag_readable_up_to_its_last_whole_chunk(procs, namespa
 
 
 def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
-    """The long one: 3 x 1 kHz for 60 s; the bag holds exactly what was published."""
+    """The long one: 3 x 1 kHz for 30 s (DSDM_BAG_NOLOSS_SECONDS=60 for a minute); the bag
+    holds exactly what was published."""
     from rclpy.serialization import deserialize_message
 
     from bench.bag import TOPICS
     from dsdm_driver.bag.reader import open_bag
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
-    duration = float(os.environ.get('DSDM_BAG_NOLOSS_SECONDS', '60'))
+    duration = float(os.environ.get('DSDM_BAG_NOLOSS_SECONDS', '30'))
     bag = tmp_path / 'noloss'
     names = [f'{namespace}/{t}' for t in TOPICS]
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), *names],

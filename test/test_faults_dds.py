@@ -179,7 +179,8 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     ~/enable true then takes over in HIGH_FORCE."""
     from std_srvs.srv import SetBool
     end = T0 + 4.0
-    pair = pair_factory('free_motion', duration=end, sim_params=('sim.lockstep_timeout:=0.05',))
+    pair = pair_factory('free_motion', duration=end, sim_params=('sim.lockstep_timeout:=0.05',
+                                                                   'sim.effort_timeout:=0.1'))
     pair.start(constant(0.003, HS, T0, end))
     pr = pair.probe
     wait_for(lambda: pr.count('truth') and stamp(pr.last('truth')[0]) >= T0 + 0.3, 60,

@@ -94,6 +94,28 @@ def ros_node(ros):
         node.destroy_node()
 
 
+def _start_responder(procs, ns, sim, rec, responder_args, match_timeout=30.0):
+    """The responder, once the sim has matched it: its sample 0 reached the recorder. A
+    responder that died fails the test with its log. One that is alive but unmatched after
+    `match_timeout` s (a DDS discovery miss between two fresh participants,
+    seen once on a loaded CI host) is replaced once, with a warning, rather than waiting out the
+    sim's 180 s; a second miss fails."""
+    for attempt in (1, 2):
+        resp = _responder(procs, ns, *responder_args)
+        deadline = time.monotonic() + match_timeout
+        while time.monotonic() < deadline:
+            if rec.data or sim.poll() is not None:
+                return resp
+            assert resp.poll() is None, f'responder exited:\n{procs.log(resp)}'
+            time.sleep(0.02)
+        unmatched = (f'the sim has not matched the responder after {match_timeout} s\n'
+                     f'sim:\n{procs.log(sim)}\nresponder:\n{procs.log(resp)}')
+        assert attempt == 1, unmatched
+        print(f'WARNING: {unmatched}\nstarting another responder', file=sys.stderr)
+        procs.stop(resp)
+    return resp
+
+
 def _run_lockstep(procs, node, ns, steps, sim_params=(), responder_args=(), timeout=180):
     rec = TruthRecorder(node, ns)
     # the sim waits until its truth writer has matched the recorder (and settles) before
@@ -103,11 +125,12 @@ def _run_lockstep(procs, node, ns, steps, sim_params=(), responder_args=(), time
     wait_for(lambda: rec.sub.get_publisher_count() > 0 or sim.poll() is not None, 60,
              what='sim truth publisher')
     assert sim.poll() is None, procs.log(sim)
-    resp = _responder(procs, ns, *responder_args)
+    resp = _start_responder(procs, ns, sim, rec, responder_args)
     try:
         rc = sim.wait(timeout)
     except subprocess.TimeoutExpired:
-        raise AssertionError(f'sim did not finish {steps} steps:\n{procs.log(sim)}')
+        raise AssertionError(f'sim did not finish {steps} steps:\n{procs.log(sim)}\n'
+                             f'responder:\n{procs.log(resp)}')
     rec.stop()
     procs.stop(resp)
     assert rc == 0, procs.log(sim)
