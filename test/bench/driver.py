@@ -31,7 +31,7 @@ import time
 from tools import processes as P
 from tools.probe import Probe
 
-__all__ = ['run_benchmark', 'contact_shift_table', 'main']
+__all__ = ['run_benchmark', 'shift_gain_table', 'constant_speed_shift', 'main']
 
 
 # ------------------------------------------------------------------------------------------------
@@ -298,13 +298,57 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def contact_shift_table(scenarios=('fixed_ground', 'stiff_object', 'compliant_object'),
-                        preparation_gains=(None, 5.0, 20.0, 50.0, 100.0),
-                        sync_gains=(100.0, 300.0, 1000.0), tau_d=0.02, seconds=1.0) -> dict:
-    """True contact -> brake locked [s] of the seed's experiments, in-process against the sim's
-    plant (deterministic, ~0.1 s each), for preparation gains (None = preparation off) and
-    synchronisation gains. {(scenario, 'prep', gain) | (scenario, 'sync', gain): seconds}."""
+CONSTANT_SPEED = 1.0       # [rad/s] output speed of the constant-speed shift (the scenario's)
+CONSTANT_SPEED_SHIFT_AT = 0.3   # [s] HF asked for at this time
+
+
+def constant_speed_shift(pp, dp, sp, seconds=0.6, **drv) -> tuple[float, float]:
+    """(HF command -> brake commanded, -> brake locked) [s] of a down-shift in free motion at
+    CONSTANT_SPEED (config/scenarios/constant_speed_shift.yaml, the seed's preparation
+    argument) on the plant of (pp, dp, sp): the output cruises in HS with M2 still, each
+    mode's torque the profile's friction + damping at that speed (so that the speed holds on
+    any profile), HF asked for at CONSTANT_SPEED_SHIFT_AT; in-process lockstep."""
+    from dsdm_driver.constants import MODE_HIGH_FORCE, MODE_HIGH_SPEED
+    from dsdm_sim_node.scenario import load_scenario
+    from dataclasses import replace
     from tools import closed_loop
+    w_o = CONSTANT_SPEED
+    w1, w2 = pp.r1 * w_o, pp.r2 * w_o
+    hold_hs = pp.m1_coulomb_friction + (pp.b1 + pp.bo / pp.r1 ** 2) * w1
+    hold_hf = pp.m2_coulomb_friction + (pp.b2 + pp.bo / pp.r2 ** 2) * w2
+    sc = load_scenario('constant_speed_shift')
+    sc = replace(sc, initial=dict(sc.initial, output_velocity=w_o, m1_velocity=w1))
+
+    def schedule(t):
+        if t < CONSTANT_SPEED_SHIFT_AT:
+            return hold_hs, MODE_HIGH_SPEED, math.nan
+        return hold_hf, MODE_HIGH_FORCE, math.nan
+    r = closed_loop.run(sc, seconds, schedule, drv=dict(drv, auto_downshift_on_contact=False),
+                        pp=pp, dp=dp, sp=sp, pacing=closed_loop.DP.pacing)
+    req = r.first(lambda x: x.brake_request, after=CONSTANT_SPEED_SHIFT_AT)
+    eng = r.first(lambda x: x.brake_engaged, after=CONSTANT_SPEED_SHIFT_AT)
+    return ((req.t - CONSTANT_SPEED_SHIFT_AT) if req else math.nan,
+            (eng.t - CONSTANT_SPEED_SHIFT_AT) if eng else math.nan)
+
+
+def shift_gain_table(params=None, scenarios=('fixed_ground', 'stiff_object', 'compliant_object'),
+                     preparation_gains=(None, 5.0, 20.0, 50.0, 100.0),
+                     sync_gains=(10.0, 30.0, 100.0, 300.0), tau_d=None, seconds=1.0) -> dict:
+    """The seed's shift experiments in-process against the sim's plant (deterministic,
+    ~0.1 s each) on the profile `params` (a parameter file; None: the installed one), for
+    preparation gains (None = preparation off) and synchronisation gains:
+      (scenario, 'prep' | 'sync', gain): true contact -> brake locked [s], from rest at
+          tau_d in HS (None: 0.02 N*m on the installed profile, the driver's M1 torque
+          limit on another, the authors' full torque);
+      ('constant_speed', 'prep' | 'sync', gain): (command -> brake commanded, -> locked) [s]
+          (the 'sync' rows with the preparation off: with it, w1 is already ~0 at the command).
+    """
+    from dsdm_sim_node.sim_params import load_defaults
+    from tools import closed_loop
+    pp, dp, sp = (closed_loop.PP, closed_loop.DP, closed_loop.SP) if params is None else \
+        load_defaults(params)
+    if tau_d is None:
+        tau_d = 0.02 if params is None else dp.m1_torque_limit
 
     def one(name, **drv):
         first = []
@@ -313,16 +357,25 @@ def contact_shift_table(scenarios=('fixed_ground', 'stiff_object', 'compliant_ob
             if not first and core.plant.env.contact:
                 first.append(core.plant.last_contact_time)
         r = closed_loop.run(name, seconds, lambda t: (tau_d, 1, math.nan), drv=drv,
-                            pacing=closed_loop.DP.pacing, rows=False, on_cycle=on_cycle)
+                            pacing=closed_loop.DP.pacing, rows=False, on_cycle=on_cycle,
+                            pp=pp, dp=dp, sp=sp)
         return r.core.plant.last_brake_lock_time - (first[0] if first else math.nan)
 
+    def gains():
+        for g in preparation_gains:
+            yield 'prep', g, dict(preparation_enabled=g is not None,
+                                  **({'preparation_gain': g} if g else {}))
+        for g in sync_gains:
+            yield 'sync', g, dict(sync_gain=g)
     out = {}
     for name in scenarios:
-        for g in preparation_gains:
-            out[(name, 'prep', g)] = one(name, preparation_enabled=g is not None,
-                                         **({'preparation_gain': g} if g else {}))
-        for g in sync_gains:
-            out[(name, 'sync', g)] = one(name, sync_gain=g)
+        for kind, g, drv in gains():
+            out[(name, kind, g)] = one(name, **drv)
+    for kind, g, drv in gains():
+        # the synchronisation gain only acts on a constant-speed shift without preparation
+        if kind == 'sync':
+            drv = dict(drv, preparation_enabled=False)
+        out[('constant_speed', kind, g)] = constant_speed_shift(pp, dp, sp, **drv)
     return out
 
 
@@ -337,14 +390,30 @@ def main(argv=None) -> int:
     ap.add_argument('--json', help='also write the figures to this file')
     ap.add_argument('--logs', help='keep the node logs in this directory')
     ap.add_argument('--gains', action='store_true',
-                    help='only print the in-process table of contact -> engaged times for '
-                         'preparation and synchronisation gains, then exit')
+                    help='only print the in-process table of shift times (contacts: contact '
+                         '-> brake locked; constant speed: HF command -> brake commanded / '
+                         'locked) for preparation and synchronisation gains, then exit')
+    ap.add_argument('--params', metavar='FILE',
+                    help='--gains: the profile to run them on (default: the installed one), '
+                         'e.g. config/dsdm_prototype_hw.yaml')
     args = ap.parse_args(argv)
     if args.gains:
-        for (name, kind, g), v in contact_shift_table().items():
+        from dsdm_driver.params import ParameterError
+        try:
+            table = shift_gain_table(args.params)
+        except (OSError, ParameterError) as e:
+            print(f'bench.driver: {args.params}: {e}', file=sys.stderr)
+            return 2
+        print(f'profile: {args.params or "installed (seed table)"}')
+        for (name, kind, g), v in table.items():
             label = 'off' if g is None else f'{g:g} 1/s'
-            print(f'{name:18s} {kind + " gain":10s} {label:>9s}  contact -> engaged '
-                  f'{1e3 * v:6.1f} ms')
+            if name == 'constant_speed':
+                text = (f'command -> brake commanded {1e3 * v[0]:6.1f} ms, -> locked '
+                        f'{1e3 * v[1]:6.1f} ms' + (' (preparation off)' if kind == 'sync'
+                                                   else ''))
+            else:
+                text = f'contact -> brake locked {1e3 * v:6.1f} ms'
+            print(f'{name:18s} {kind + " gain":10s} {label:>9s}  {text}')
         return 0
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench.driver: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (source .setup/env.sh)',
