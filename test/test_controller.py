@@ -676,6 +676,46 @@ def test_no_contact_detection_in_free_motion():
     assert c.counters.contacts_detected == 0 and c.out.phase == C.PHASE_HIGH_SPEED
 
 
+def _late_drive(t):
+    """A realtime drive: most efforts applied on time, some one or two periods late (the soak
+    measured 1-3 periods at times)."""
+    k = int(round(t * 1000.0))
+    return 2 if k % 7 == 3 else (1 if k % 3 == 0 else 0)
+
+
+def _reversals(t):
+    """Free motion under abrupt torque reversals every 20 ms (+-60 % of M1's limit)."""
+    return (0.6 * DP.m1_torque_limit * (1.0 if int(t / 0.02) % 2 == 0 else -1.0), HS, math.nan)
+
+
+def test_late_efforts_and_torque_reversals_are_no_contact():
+    """The detector predicts the motion from the torques the drive applied over each period
+    (the sample's effort_sequence), not the newest command: with a drive that applies some
+    efforts late, every reversal of the torque would otherwise look like an impact."""
+    r = CL.run('free_motion', 1.0, _reversals, pacing=DP.pacing, effort_lag=_late_drive,
+               rows=False)
+    assert r.ctrl.counters.contacts_detected == 0
+    assert r.ctrl.counters.faults == 0 and r.ctrl.out.phase == C.PHASE_HIGH_SPEED
+
+
+def test_random_torque_reversals_on_a_faster_joint_are_no_contact():
+    """A joint with R1 = 30 under random torques (+-60 % of M1's limit, a new one every 20 ms):
+    the detector tests the velocity before the estimator's smoothing, which has no lag against
+    the model's prediction (estimator.py; on the smoothed estimate: 4 false contacts in these
+    30 s)."""
+    import random
+    rng = random.Random(1)
+    taus = [rng.uniform(-0.6, 0.6) * DP.m1_torque_limit for _ in range(1600)]
+    r = CL.run('free_motion', 30.0, lambda t: (taus[int(t / 0.02)], HS, math.nan),
+               pacing=DP.pacing, rows=False, pp=PP.replace(r1=30.0),
+               drv=dict(auto_downshift_on_contact=False))
+    assert r.ctrl.counters.contacts_detected == 0 and r.ctrl.counters.faults == 0
+    # the same drive still shows a real contact at once
+    r = CL.run('stiff_object', 0.6, lambda t: (0.02, HS, math.nan), pacing=DP.pacing,
+               effort_lag=_late_drive, rows=False)
+    assert r.ctrl.counters.contacts_detected >= 1 and r.ctrl.counters.auto_downshifts == 1
+
+
 # ---- the contact detector on synthetic encoder data ---------------------------------------------
 class Encoders:
     """2000-tick encoders, finite-difference velocity and a first-order filter, like a drive."""

@@ -220,8 +220,10 @@ class ShiftController:
         self._belief_timer = DriveTimer(self.drive_clock)
         self._belief = True
         self._drive_seen_enabled = False
-        # detector prediction for the interval that ends at the next sample
-        self._a_pred = 0.0
+        # detector prediction for the interval that ends at the next sample: was it HS with
+        # the brake free, and the velocities of the cycle that commanded it
+        self._pred_hs = False
+        self._pred_w_o = self._pred_w1 = 0.0
 
     # ---- parameters -------------------------------------------------------------------------
     def set_params(self, drv: DriverParams) -> None:
@@ -427,11 +429,9 @@ class ShiftController:
         if a.request != self._request:
             self._request = a.request
             self._belief_timer.start()
-        # detector prediction for the next interval (model eq. f2, no contact)
-        if machine.phase == PHASE_HIGH_SPEED:
-            self._a_pred = self.model.hs_accel(w_o, mon.w1, a.tau1, a.tau2, 0.0)[0]
-        else:
-            self._a_pred = 0.0
+        # detector prediction for the next interval (_predicted_accel)
+        self._pred_hs = machine.phase == PHASE_HIGH_SPEED
+        self._pred_w_o, self._pred_w1 = w_o, mon.w1
         self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive, mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)
         return o
@@ -468,6 +468,28 @@ class ShiftController:
         if not enable:
             self._hold_lost()                     # ~/enable false / inactive: fail-safe
 
+    def _detector_velocity(self) -> float:
+        """[rad/s] the output velocity the contact detector tests: from the estimators'
+        velocities before their smoothing (estimator.py: no lag, within the band its
+        threshold covers), on the drive's clock (the detector is given the sample's stamp:
+        the loop's own time jitters with the arrival, and the prediction is integrated over
+        it)."""
+        mon = self.monitor
+        return self.model.output_velocity(mon.est1.v, mon.est2.v)
+
+    def _predicted_accel(self) -> float:
+        """[rad/s^2] the model's output acceleration in free motion (eq. f2, no contact) over
+        the interval this sample closes: the velocities of the cycle that commanded it and
+        the torques the drive applied over it (residual.applied: the effort of the sample's
+        effort_sequence; the newest command when the drive does not report it). A realtime
+        drive applies an effort 1-3 periods late at times: predicting from the newest command
+        made every abrupt torque change a residual of the step, i.e. false contacts under
+        torque reversals. In lockstep the applied effort is the newest: nothing changes."""
+        if not self._pred_hs:
+            return 0.0
+        r = self.residual
+        return self.model.hs_accel(self._pred_w_o, self._pred_w1, r.tau1, r.tau2, 0.0)[0]
+
     def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int,
                         w_o: float):
         """The contact detector (steady HS only, on new samples whose velocity the encoders
@@ -476,7 +498,8 @@ class ShiftController:
         mon = self.monitor
         if not (self.machine.phase == PHASE_HIGH_SPEED and new_fb and mon.estimated):
             return False, target
-        fired = self.detector.update(t, w_o, self._a_pred)
+        fired = self.detector.update(self.drive_clock.now, self._detector_velocity(),
+                                     self._predicted_accel())
         self.out.contact_residual = self.detector.residual
         if fired:
             self.counters.contacts_detected += 1
@@ -567,7 +590,8 @@ class ShiftController:
         if machine.phase not in FAILSAFE_PHASES:
             if machine.phase == PHASE_HIGH_SPEED and not engaged and new_fb and mon.estimated:
                 # the detector reports a contact; the commander decides on the shift
-                fired = self.detector.update(t, w_o, self._a_pred)
+                fired = self.detector.update(self.drive_clock.now, self._detector_velocity(),
+                                             self._predicted_accel())
                 o.contact_residual = self.detector.residual
                 if fired:
                     self.counters.contacts_detected += 1
@@ -580,10 +604,8 @@ class ShiftController:
             self._request = a.request
             self._belief_timer.start()
         free = not (a.request or engaged)        # brake open and not requested
-        if machine.phase == PHASE_HIGH_SPEED and free:
-            self._a_pred = self.model.hs_accel(w_o, mon.w1, a.tau1, a.tau2, 0.0)[0]
-        else:
-            self._a_pred = 0.0
+        self._pred_hs = machine.phase == PHASE_HIGH_SPEED and free
+        self._pred_w_o, self._pred_w1 = w_o, mon.w1
         self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive and free,
                                 mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)

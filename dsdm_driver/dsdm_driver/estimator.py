@@ -33,6 +33,13 @@ sample. Measured on stiff_object and fixed_ground, 20 seeds each (test_faults_no
 FAULTS.md): with sim.encoder_noise_ticks 1 the brake request never chatters with N = 1 (40/40),
 while N = 0 withdrew it once or twice in 21/40 runs.
 
+`v` (before the smoothing: no lag, within one count of the encoders) is kept as well, for the
+contact detector: its threshold covers the band (controller.contact_drop_floor) and its
+model-based prediction has no lag, so it compares against `v`; against the smoothed estimate,
+which lags N periods while the band holds it and none when a change goes through at once, every
+change of acceleration left a residual (false contacts under abrupt torque reversals: 15 per
+minute with 0.6 of M1's limit reversed every 20 ms on a joint with R1 = 30).
+
 Plausibility (`plausible`): a sample whose angle deviates from the prediction
 theta_prev + w_hat*dt by more than driver.encoder_jump_ticks counts (per period the sample
 spans: after a gap of k periods, k times that) is impossible for the motor
@@ -65,7 +72,7 @@ def velocity_quantum(ticks_per_turn: int, rate_hz: float) -> float:
 class VelocityEstimator:
     """Velocity of one motor from its encoder angle and the drive's velocity (module doc)."""
 
-    __slots__ = ('q', 'noise_ticks', 'jump', 'beta', 'valid', 'theta', 'w', 'v_raw',
+    __slots__ = ('q', 'noise_ticks', 'jump', 'beta', 'valid', 'theta', 'w', 'v', 'v_raw',
                  'theta_raw', 'resets')
 
     def __init__(self, ticks_per_turn: int, noise_ticks: int = 0, jump_ticks: int = 200):
@@ -87,6 +94,7 @@ class VelocityEstimator:
         self.valid = False
         self.theta = 0.0
         self.w = 0.0
+        self.v = 0.0               # the last sample's velocity before the smoothing (`v`)
         self.v_raw = math.nan
         self.theta_raw = math.nan
 
@@ -139,7 +147,7 @@ class VelocityEstimator:
         if not self.valid or not dt > 0.0:
             self.valid = True
             self.theta = theta
-            self.w = v_drive if v_drive == v_drive else 0.0
+            self.w = self.v = v_drive if v_drive == v_drive else 0.0
             return self.w
         fd = (theta - self.theta) / dt
         band = (1 + 2 * self.noise_ticks) * self.q / dt
@@ -151,6 +159,7 @@ class VelocityEstimator:
             v = fd + cb
         elif v < fd - cb:
             v = fd - cb
+        self.v = v
         w = self.w
         if self.beta >= 1.0 or abs(v - w) > band:
             if self.beta < 1.0:

@@ -94,7 +94,7 @@ def _within(window, t) -> bool:
 def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, clear_at=(),
         restart_driver=None, enable=lambda t: True, pacing='feedback', ahead=0.0, mute=None,
         efforts_lost=None, on_cycle=None, on_event=None, rows=True, pp=None, dp=None,
-        sp=None) -> Run:
+        sp=None, effort_lag=None) -> Run:
     """Run `seconds` of sim time.
 
     pp, dp, sp: the base PlantParams, DriverParams, SimParams (default: PP, DP, SP, the
@@ -109,6 +109,10 @@ def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, 
     mute = (t0, t1): the driver hears no feedback ("feedback" pacing: it does not run, so
     nothing answers; "realtime": its loop runs on without samples).
     efforts_lost = (t0, t1): the driver runs, its efforts do not reach the drive.
+    effort_lag(t) -> k (0, 1, 2, ...): the drive applies over the period after the sample at t
+    the effort that answered the sample k periods earlier (a realtime drive's effort arriving
+    late; 0 = lockstep), and each sample reports that effort's sequence (effort_sequence), as
+    the sim node does; None: lockstep, effort_sequence not passed.
     ahead > 0: each command is submitted `ahead` s before it takes effect (stamped, queued).
     on_cycle(t, ctrl, out, core): after every control step; on_event(kind, value): each
     feedback status, clear_fault answer and silent sample, in order; rows=False: no Row list.
@@ -133,6 +137,7 @@ def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, 
     c = res.ctrl = make_ctrl()
     clears = sorted(clear_at)
     alive = True
+    answers = []                 # effort_lag: the newest efforts, newest last
     for _ in range(int(round(seconds * sp.rate))):
         t = core.plant.t
         en = enable(t)
@@ -165,7 +170,9 @@ def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, 
             else:
                 a1, v1, a2, v2, br = core.sample()
                 st = c.set_feedback(t, a1, v1, a2, v2, br, core.sensors.brake_sensed,
-                                    core.drive_enabled, core.seq)
+                                    core.drive_enabled, core.seq,
+                                    **({} if effort_lag is None else
+                                       {'effort_sequence': core.effort_sequence}))
                 event('feedback', (st, c.held_sample))
                 while clears and clears[0] <= t + 1e-9:
                     clears.pop(0)
@@ -182,6 +189,10 @@ def run(scenario='', seconds=0.5, schedule=None, faults=(), sim=None, drv=None, 
             res.rows.append(_row(t, answered, c, o, core))
         if _within(efforts_lost, t):
             effort = None
+        if effort_lag is not None and effort is not None:
+            answers.append(effort)
+            del answers[:-8]
+            effort = answers[max(0, len(answers) - 1 - int(effort_lag(t)))]
         core.step(effort)
     return res
 

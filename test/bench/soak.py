@@ -436,6 +436,7 @@ def _joint_figures(jt: _Joint, dw: _DiagWindow, log_faults: int) -> dict:
         if jt.first else math.nan,
         'deferred_shifts': d('deferred_shifts'), 'sync_timeouts': d('sync_timeouts'),
         'aborted_shifts': d('aborted_shifts'), 'auto_downshifts': d('auto_downshifts'),
+        'contacts_detected': d('contacts_detected'),
         'resyncs': d('resyncs'),
         'mean_shift_ms': 1e3 * _num(last, 'mean_shift_duration'),
         'shift_max_ms': 1e3 * _num(last, 'shift_duration_max'),
@@ -484,7 +485,8 @@ def run_soak(minutes: float = 10.0, joints=('shoulder', 'elbow', 'wrist'),
         sim = P.start([_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
                        '-p', 'sim.scenario:=free_motion'], os.path.join(logs, 'sim.log'))
         procs.append(sim)
-        # free motion: no contact to detect, while the random torque reversals look like one
+        # free motion: no contact to detect; the random torque reversals still fire the
+        # detector now and then (contacts_detected is reported: README, automatic down-shift)
         drv = P.start([_exe('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
                        '-p', 'driver.auto_downshift_on_contact:=false'],
                       os.path.join(logs, 'driver.log'))
