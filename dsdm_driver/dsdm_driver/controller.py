@@ -419,7 +419,7 @@ class ShiftController:
         o, f, mon, machine = self.out, self.filter, self.monitor, self.machine
         stale, tau_d, mode_cmd, engaged, new_fb, w_o = self._begin_cycle(t, enable)
         target = self.request.target(mode_cmd)
-        fired, target = self._detect_contact(t, new_fb, mode_cmd, target, w_o)
+        fired, target = self._detect_contact(t, new_fb, mode_cmd, target)
         machine.advance(t, target, mode_cmd, mon.w1, mon.w1_pred, engaged, new_fb, mon.sensed,
                         mon.est1.q, w_o)
         a = self.allocator
@@ -490,8 +490,7 @@ class ShiftController:
         r = self.residual
         return self.model.hs_accel(self._pred_w_o, self._pred_w1, r.tau1, r.tau2, 0.0)[0]
 
-    def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int,
-                        w_o: float):
+    def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int):
         """The contact detector (steady HS only, on new samples whose velocity the encoders
         confirm: not on the first sample after a start, which has only the drive's velocity).
         Returns (fired, target)."""
