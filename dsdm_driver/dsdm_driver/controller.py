@@ -471,9 +471,9 @@ class ShiftController:
     def _detector_velocity(self) -> float:
         """[rad/s] the output velocity the contact detector tests: from the estimators'
         velocities before their smoothing (estimator.py: no lag, within the band its
-        threshold covers), on the drive's clock (the detector is given the sample's stamp:
+        threshold covers). The detector takes it at the sample's stamp (drive_clock.now):
         the loop's own time jitters with the arrival, and the prediction is integrated over
-        it)."""
+        the detector's time."""
         mon = self.monitor
         return self.model.output_velocity(mon.est1.v, mon.est2.v)
 

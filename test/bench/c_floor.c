@@ -142,6 +142,22 @@ static rmw_qos_profile_t reliable(size_t depth)
   return q;
 }
 
+/* A reliable publisher on <prefix><sep><name>; 0 (error printed) if rcl refuses it. */
+static int init_publisher(rcl_publisher_t * pub, rcl_node_t * node,
+                          const rosidl_message_type_support_t * ts, const char * prefix,
+                          const char * sep, const char * name, size_t depth)
+{
+  char topic[NAME_MAX_LEN];
+  rcl_publisher_options_t po = rcl_publisher_get_default_options();
+  po.qos = reliable(depth);
+  snprintf(topic, sizeof topic, "%s%s%s", prefix, sep, name);
+  if (rcl_publisher_init(pub, node, ts, topic, &po) != RCL_RET_OK) {
+    print_error(topic);
+    return 0;
+  }
+  return 1;
+}
+
 /* Drain the subscription (the newest sample ends up in `buf`); return how many were taken,
  * or -1 on an rcl error. */
 static long take_latest(const rcl_subscription_t * sub, rcl_serialized_message_t * buf)
@@ -316,19 +332,13 @@ int main(int argc, char ** argv)
     }
     jt->feedback_ok = 1;
 
-    rcl_publisher_options_t po = rcl_publisher_get_default_options();
-    po.qos = reliable(HW_DEPTH);
-    snprintf(topic, sizeof topic, "%s%sdsdm/hw/effort", prefix, sep);
-    if (rcl_publisher_init(&jt->effort, &node, ts_effort, topic, &po) != RCL_RET_OK) {
-      print_error(topic); goto done;
+    if (!init_publisher(&jt->effort, &node, ts_effort, prefix, sep, "dsdm/hw/effort",
+                        HW_DEPTH)) {
+      goto done;
     }
     jt->effort_ok = 1;
-
-    po = rcl_publisher_get_default_options();
-    po.qos = reliable(STATE_DEPTH);
-    snprintf(topic, sizeof topic, "%s%sdsdm/state", prefix, sep);
-    if (rcl_publisher_init(&jt->state, &node, ts_state, topic, &po) != RCL_RET_OK) {
-      print_error(topic); goto done;
+    if (!init_publisher(&jt->state, &node, ts_state, prefix, sep, "dsdm/state", STATE_DEPTH)) {
+      goto done;
     }
     jt->state_ok = 1;
   }
