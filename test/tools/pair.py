@@ -120,6 +120,14 @@ class Pair:
         wait_for(lambda: all(pr.subs[n].get_publisher_count() > 0 for n in sim_topics) or
                  self._died(), timeout, what='the probe to discover the sim')
         assert not self._died(), self.logs()
+        if not self.lockstep:
+            # the probe seeing the sim's writers is half of the match: the sim's writers must
+            # see the probe's readers too, or nothing is sent to them (a discovery message
+            # lost under load is repaired only at the next heartbeat, ~3 s: a realtime test
+            # then finds no feedback recorded). Data arriving is the whole match.
+            wait_for(lambda: all(pr.count(n) > 0 for n in sim_topics) or self._died(),
+                     timeout, what="the sim's first samples at the probe")
+            assert not self._died(), self.logs()
         return self
 
     def assert_schedule_applied(self, schedule, states) -> None:
