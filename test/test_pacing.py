@@ -54,22 +54,44 @@ def test_without_a_drive_the_fallback_keeps_the_control_rate():
 def test_a_sample_late_by_less_than_the_slack_is_waited_for():
     """Jitter of most of a period: still exactly one fresh sample per cycle."""
     lock = PhaseLock(1000.0)
-    late = int(0.9 * PHASE_SLACK * MS)
+    late = int(0.9 * MS)
+    assert late < PHASE_SLACK * MS
     arrivals = [k * MS + (late if k % 7 == 0 else 0) for k in range(1, 201)]
     _drive(lock, arrivals, 200 * MS)
     assert lock.fresh[0] == 0 and lock.fresh[2] == 0
 
 
-def test_a_missing_sample_gives_one_fallback_cycle_then_relocks():
+def test_a_period_the_drive_did_not_send_costs_no_cycle():
+    """The drive's own loop lost a period (sample 50 never sent, 51 on time): the loop waits
+    for the next sample instead of running a cycle without one just before it."""
+    assert 1.0 < PHASE_SLACK < 2.0
     lock = PhaseLock(1000.0)
     arrivals = [k * MS for k in range(100) if k != 50]
     cycles = _drive(lock, arrivals, 99 * MS)
-    fallback = [t for t, n in cycles if n == 0]
-    # expected at 50 ms, waited for until 50 ms + slack, then a cycle without it; the next
-    # sample has a cycle of its own
-    assert fallback == [50 * MS + int(PHASE_SLACK * MS)]
-    assert lock.fresh == [1, 99, 0]
+    assert [t for t, n in cycles if n == 0] == []
+    assert [t for t, _ in cycles] == arrivals              # each cycle on its sample
+    assert lock.fresh == [0, 99, 0]
     assert lock.gap_max_ns == 2 * MS
+
+
+def test_a_drive_late_by_a_period_and_a_bit_is_still_waited_for():
+    """A sample 1.2 periods late (the drive's loop ran late and skipped): one cycle, on it."""
+    lock = PhaseLock(1000.0)
+    arrivals = [k * MS for k in range(1, 50)] + [int(51.2 * MS)] + \
+        [k * MS for k in range(52, 100)]
+    cycles = _drive(lock, arrivals, 99 * MS)
+    assert lock.fresh == [0, len(arrivals), 0]
+    assert (int(51.2 * MS), 1) in cycles
+
+
+def test_a_silent_drive_gets_fallback_cycles_within_the_slack_then_every_period():
+    lock = PhaseLock(1000.0)
+    arrivals = [k * MS for k in range(1, 11)]
+    cycles = _drive(lock, arrivals, 15 * MS)
+    fallback = [t for t, n in cycles if n == 0]
+    first = 10 * MS + MS + int(PHASE_SLACK * MS)
+    assert fallback[:3] == [first, first + MS, first + 2 * MS]
+    assert lock.fresh[1] == 10 and lock.fresh[2] == 0
 
 
 def test_a_burst_after_a_stall_is_one_cycle_and_counted():

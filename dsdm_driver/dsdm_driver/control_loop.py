@@ -3,10 +3,11 @@ the driver (joint_channel.JointChannel each; ROS I/O, no Node).
 
 Pacing (driver.pacing):
   realtime  phase-locked to the drive (pacing.PhaseLock): a cycle runs when the drive's
-            sample arrives; a sample that is not there 3/4 of a period after it was due is
-            replaced by a cycle on the absolute-deadline grid at driver.control_rate (before the
-            drive answers, while it is silent), so each cycle consumes exactly one fresh sample
-            when the drive streams, and timeouts keep their timing when it does not. The
+            sample arrives; a sample that is not there 1.25 periods after it was due
+            (pacing.PHASE_SLACK: a period the drive itself lost costs no cycle) is replaced by
+            a cycle on the absolute-deadline grid at driver.control_rate (before the drive
+            answers, while it is silent), so each cycle consumes exactly one fresh sample when
+            the drive streams, and timeouts keep their timing when it does not. The
             controller clock is the monotonic clock; missed periods are counted. The thread
             gets driver.rt_priority (SCHED_FIFO), driver.cpu_affinity, driver.lock_memory
             (rt.py). The messages go out from a sender thread (ros_io.OutputSender), so a dead

@@ -122,9 +122,13 @@ class DeadlineLoop:
 
 
 # [periods] how late past its expected arrival a sample may be before a cycle runs without it:
-# most of a period, so that jitter of the drive's stream does not split a cycle in two, and
-# less than one, so that a sample the drive missed gives its own cycle before the next one
-PHASE_SLACK = 0.75
+# more than one, so that a drive whose own loop ran a period late (a sim on a busy host skips
+# that period's sample and sends the next one) or a sample lost on the way costs no cycle of
+# its own (a fallback then would be followed a fraction of a period later by the sample's
+# cycle: two cycles for one sample, then one with two); and well under two, so that a silent
+# drive is noticed within ~2 periods and the fallback grid keeps the control rate from there
+import os as _os
+PHASE_SLACK = float(_os.environ.get("DSDM_PHASE_SLACK", "1.25"))
 
 
 class PhaseLock:

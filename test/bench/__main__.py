@@ -287,7 +287,8 @@ def main(argv=None) -> int:
          f"{_f(lat_ratio, '{:.2f}')}x (p50)", ''),
         ('cycles without exactly one fresh sample [%]',
          _f(d['cycles_not_one_sample_pct'], '{:.2f}'),
-         f"C loop skipped {_f(d['baseline_skipped_pct'], '{:.2f}')} % of periods; normal "
+         f"C loop skipped {_f(d['baseline_skipped_pct'], '{:.2f}')} % of periods, host "
+         f"steal {_f(d.get('host_steal_pct'), '{:.2f}')} % of CPU time; normal "
          f"scheduler {_f(nrt['cycles_not_one_sample_pct'], '{:.2f}')}",
          f"{_f(d['cycles_not_one_sample_pct'] / max(d['baseline_skipped_pct'], 1e-9), '{:.1f}')}x"
          ' C skipped', '<= 0.5 %'),

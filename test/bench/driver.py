@@ -192,6 +192,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
         levels = [0.001, 0.002, 0.003, 0.004]
         base = subprocess.Popen([baseline_exe, str(rate), str(duration)], stdout=subprocess.PIPE,
                                 text=True)
+        steal0 = P.host_cpu_ticks()
         cpu0 = P.cpu_seconds(drv.pid)
         sim_cpu0 = P.cpu_seconds(sim.pid)
         th0 = P.thread_cpu_seconds(drv.pid)
@@ -204,6 +205,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             time.sleep(0.05)
         base_out, _ = base.communicate(timeout=30.0)
         cpu1 = P.cpu_seconds(drv.pid)
+        steal1 = P.host_cpu_ticks()
         sim_cpu1 = P.cpu_seconds(sim.pid)
         th1 = P.thread_cpu_seconds(drv.pid)
         n1 = probe.count('state')
@@ -251,6 +253,9 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             # the sim and the driver lose too (two samples in one cycle, or none)
             'baseline_skipped_pct': 100.0 * baseline['skipped'] / max(1, baseline['periods']),
             'baseline_period_max_ms': baseline['max_ns'] * 1e-6,
+            # the other floor: CPU time the hypervisor took from this VM during the run (a
+            # whole vCPU stolen for a few ms holds a sample in the reception thread on it)
+            'host_steal_pct': 100.0 * (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1]),
             'driver_cpu_per_cycle_us': 1e6 * (cpu1 - cpu0) / cycles if cycles else math.nan,
             'driver_cpu_fraction_of_a_core': (cpu1 - cpu0) / wall if wall > 0 else math.nan,
             # the sim's cycles are its elapsed periods (its loop runs on its own deadlines)

@@ -66,6 +66,17 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
+def host_cpu_ticks() -> tuple[int, int]:
+    """(steal, total) CPU ticks of the whole machine so far (/proc/stat's first line): the time
+    the hypervisor gave this VM's CPUs to someone else, and all of it; (0, 0) if unreadable."""
+    try:
+        with open('/proc/stat') as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return (v[7] if len(v) > 7 else 0), sum(v[:8])
+
+
 def thread_cpu_seconds(pid: int) -> dict:
     """{thread name: user + system CPU [s]} of a process's threads (same names summed)."""
     ticks = os.sysconf('SC_CLK_TCK')
