@@ -55,7 +55,7 @@ def params(tmp_path_factory) -> str:
     return str(path)
 
 
-def synthetic_run(params: str, env=None, seconds=1.1):
+def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
     """(raw 15-column log, time of the first contact) of the sim itself under the prototype
     law; env: the scenario's environment (default: the stiff wall)."""
     pp, dp, sp = V.load_params(params)
@@ -69,11 +69,11 @@ def synthetic_run(params: str, env=None, seconds=1.1):
     def command(t):
         c = st['contact']
         if not c == c:                                # HS until the impact
-            return F_PUSH, MODE_HIGH_SPEED
+            return f_push, MODE_HIGH_SPEED
         if t < c + 0.005:
-            return F_PUSH, MODE_HIGH_SPEED
+            return f_push, MODE_HIGH_SPEED
         if t < c + 0.4:                               # the authors' commander: HF after it
-            return F_PUSH, MODE_HIGH_FORCE
+            return f_push, MODE_HIGH_FORCE
         if t < c + 0.7:
             return 0.0, MODE_HIGH_SPEED               # up-shift, let go
         return 0.02, MODE_HIGH_FORCE                  # down-shift at rest
@@ -248,6 +248,51 @@ def test_environment_inferred_from_a_synthetic_compliant_object(params):
 
 
 # ---- bags -----------------------------------------------------------------------------------
+def test_a_drive_out_of_voltage_is_found_from_its_plateau(params, tmp_path):
+    """A synthetic free run under a saturated M1 command on a plant whose M1 line ends at
+    300 rad/s: the fit finds the steady speed where the line meets the friction (closed form)
+    and the line's no-load speed; the stiff synthetic run, never saturated, keeps the
+    profile's line."""
+    pp, _, _ = V.load_params(params)
+    stall = pp.m1_torque_constant * pp.m1_current_limit      # the drive's 8 A
+    w_nl = 300.0
+    text = Path(params).read_text()
+    # the drive's limit, not the driver's (the base file's torque limit is 2.9 A of M1)
+    for key, value in (('m1_no_load_speed', w_nl), ('m1_stall_torque', stall),
+                       ('m1_torque_limit', stall)):
+        text, n = re.subn(rf'^(\s+{key}:)\s*[-0-9.e]+', rf'\g<1> {value}', text, count=1,
+                          flags=re.M)
+        assert n == 1, key
+    slow = tmp_path / 'slow_m1.yaml'
+    slow.write_text(text)
+    # 8 A from the first sample (G1 f = 10 A before the drive's limit), no contact
+    raw, _ = synthetic_run(str(slow), env={'type': 'free'}, seconds=0.8, f_push=0.25)
+    path = tmp_path / 'syn_free.npy'
+    np.save(path, raw)
+    log = V.load_run(str(path), pp)
+    fit = V.fit_drive_speeds(log, pp)
+    c, b = pp.m1_coulomb_friction, pp.b1
+    w_p = (stall - c) / (stall / w_nl + b)        # stall (1 - w/w_nl) = c + b w
+    assert fit.m1_plateau == pytest.approx(w_p, rel=0.03), fit.notes
+    assert fit.overrides['m1_no_load_speed'] == pytest.approx(w_nl, rel=0.05), fit.notes
+    assert 'plateau' in fit.notes['m1'] and 'm2_no_load_speed' not in fit.overrides
+    # validate on a profile that does not know the line (no-load 2000 rad/s: M1 would run to
+    # ~1400 there) replays the run on the fitted one: the sim's M1 holds the plateau
+    unaware = tmp_path / 'unaware.yaml'
+    unaware.write_text(re.sub(r'^(\s+m1_no_load_speed:)\s*[-0-9.e]+', r'\g<1> 2000.0', text,
+                              count=1, flags=re.M))
+    res = V.run_validation(str(path), str(unaware), 'prototype', lead=None)
+    assert res['drives']['overrides']['m1_no_load_speed'] == pytest.approx(w_nl, rel=0.05)
+    assert res['rms']['w1'] < 0.05 * w_p, res['rms']
+
+
+def test_a_run_without_a_saturated_plateau_keeps_the_profiles_lines(synthetic, params):
+    pp, _, _ = V.load_params(params)
+    fit = V.fit_drive_speeds(V.load_run(synthetic[0], pp), pp)
+    assert fit.overrides == {}
+    assert all(n.startswith('profile') for n in fit.notes.values()), fit.notes
+
+
 def test_a_bag_made_by_import_log_gives_the_same_shifts(synthetic, params, tmp_path):
     path, _ = synthetic
     log = hl.load(path)

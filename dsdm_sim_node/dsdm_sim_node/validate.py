@@ -68,6 +68,12 @@ negative integral gain is set to 0 (printed). Nothing comes from a table of know
 --controller dsdm uses the profile's driver.* gains; filter_rc is still fitted: the comparison
 filters the sim's velocities with it (below).
 
+Drives (either controller). The prototype's drives ran out of voltage at speeds that differ
+between runs (M1 ~230 rad/s in the stiff, compliant and balloon runs, ~470 in manual_no1; M2
+~640 everywhere): a plant property of the run, taken from the run like the law (fit_drive_speeds:
+the flat stretches under a saturated current command) and printed; the replay uses the torque-
+speed line that holds each motor there, or the profile's when the run shows no plateau.
+
 Environment inference (rules; the constants below). The output velocity w_o is the centred
 difference of the encoder-derived output angle over +-VEL_HALF samples (the logged da is
 filtered).
@@ -376,6 +382,103 @@ def fit_law(log: hl.HardwareLog) -> LawFit:
             out[names[1]] = i
             notes[names[1]] = notes[names[0]]
     return LawFit(out['kp'], out['ki'], out['kp_hs'], out['ki_hs'], rc, notes)
+
+
+# ---- the drives' top speeds ------------------------------------------------------------------
+PLATEAU_WINDOW_S = 0.06      # [s] a plateau is this long at least, the command saturated throughout
+PLATEAU_FLAT = 400.0         # [rad/s^2] |slope| below this is flat (free acceleration: ~6000)
+PLATEAU_MIN_SPEED = 100.0    # [rad/s] slower is a motor held by a contact, not by its drive
+PLATEAU_MIN_WINDOWS = 2      # flat windows needed before the run's plateau is believed
+PLATEAU_SATURATED = 0.95     # [-] of plant.m*_current_limit: a command this high is saturated
+
+
+@dataclasses.dataclass
+class DriveFit:
+    """The top speed each drive reached in this run under a saturated current command."""
+    m1_plateau: float        # [rad/s] median speed of the flat windows (nan: none seen)
+    m2_plateau: float
+    overrides: dict          # plant.* for this run's replay (the no-load speeds that hold it)
+    notes: dict              # 'm1' / 'm2' -> how it was obtained
+
+
+def _plateau(t, w, saturated, window: float) -> tuple[float, int]:
+    """(median speed, windows) of the consecutive `window`-long stretches where `saturated`
+    holds throughout and |w| is flat (PLATEAU_FLAT) above PLATEAU_MIN_SPEED."""
+    n = len(t)
+    speeds = []
+    i = 0
+    while i < n:
+        j = int(np.searchsorted(t, t[i] + window))
+        if j < n and j - i > 10 and saturated[i:j].all():
+            aw = np.abs(w[i:j])
+            slope = np.polyfit(t[i:j] - t[i], aw, 1)[0]
+            if abs(slope) < PLATEAU_FLAT and aw.mean() > PLATEAU_MIN_SPEED:
+                speeds.append(float(aw.mean()))
+            i = j
+        else:
+            i += 1
+    return (float(np.median(speeds)) if speeds else math.nan), len(speeds)
+
+
+def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
+    """The drives' top speeds in this run, and the torque-speed lines that hold them there.
+
+    A current-controlled drive out of voltage cannot push its commanded current: the motor
+    stops accelerating where the current it still gets only balances its friction. The
+    prototype's drives did so at different speeds in different runs (M1 at ~230 rad/s in the
+    stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all: the supply, not
+    the motor, sets it), so like the law's gains this is taken from the run itself: windows of
+    PLATEAU_WINDOW_S where the motor's current command is saturated (PLATEAU_SATURATED of
+    plant.m*_current_limit at least, driving, M1 with its brake open), the loop did not stall, and the
+    speed is flat. M1's speed comes from the logged output position (the driver's own complete
+    sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2), not from M1's readings, which glitch
+    at speed. The no-load speed of the line stall (1 - w / w_nl) that leaves exactly the
+    profile's friction (Coulomb + viscous) at the plateau is the override; a run with no
+    plateau, or one that friction alone explains, keeps the profile's line."""
+    t = log.t
+    n = len(t)
+    h = VEL_HALF
+    wo = np.full(n, np.nan)
+    if n > 2 * h:
+        wo[h:-h] = (log.output_position[2 * h:] - log.output_position[:-2 * h]) / \
+            (t[2 * h:] - t[:-2 * h])
+    w2 = log.m2_velocity
+    w1 = pp.r1 * (wo - w2 / pp.r2)
+    ok = ~(log.stall | log.m2_spike) & np.isfinite(wo)
+    over, notes, plateaus = {}, {}, {}
+    for m, cmd, w, extra in (
+            ('m1', log.m1_current_command, w1, log.mode_real != MODE_HIGH_FORCE),
+            ('m2', log.m2_current_command, w2, np.ones(n, bool))):
+        limit = getattr(pp, f'{m}_current_limit')
+        if not limit > 0.0:
+            plateaus[m] = math.nan
+            notes[m] = f'profile (no plant.{m}_current_limit)'
+            continue
+        sat = ok & extra & (np.abs(cmd) >= PLATEAU_SATURATED * limit) & \
+            (np.sign(cmd) == np.sign(w))
+        wp, k = _plateau(t, w, sat, PLATEAU_WINDOW_S)
+        plateaus[m] = wp
+        if k < PLATEAU_MIN_WINDOWS:
+            notes[m] = f'profile (no plateau under a saturated command: {k} flat window(s))'
+            continue
+        stall = getattr(pp, f'{m}_stall_torque')
+        kt = getattr(pp, f'{m}_torque_constant')
+        if kt > 0.0:
+            stall = min(stall, kt * limit)
+        idx = '1' if m == 'm1' else '2'
+        friction = getattr(pp, f'{m}_coulomb_friction') + getattr(pp, f'b{idx}') * wp
+        if not (stall > 0.0 and friction < stall):
+            notes[m] = (f'profile (plateau {wp:.0f} rad/s, which the profile\'s friction '
+                        f'{friction:.3g} N*m alone explains)')
+            continue
+        w_nl = wp / (1.0 - friction / stall)
+        over[f'{m}_no_load_speed'] = float(w_nl)
+        if getattr(pp, f'{m}_supply_voltage') > 0.0:
+            over[f'{m}_supply_voltage'] = 0.0     # the line from stall / no-load instead
+        over[f'{m}_stall_torque'] = float(stall)
+        notes[m] = (f'plateau {wp:.0f} rad/s in {k} windows of {PLATEAU_WINDOW_S * 1e3:.0f} ms '
+                    f'-> no-load speed {w_nl:.0f} rad/s')
+    return DriveFit(plateaus['m1'], plateaus['m2'], over, notes)
 
 
 # ---- environment inference --------------------------------------------------------------------
@@ -862,6 +965,14 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     else:
         say(f'  law: the profile\'s driver.* (dsdm); logged velocity filter for the comparison: '
             f'filter_rc {law.filter_rc:.4g} s [{law.notes["filter_rc"]}]')
+    drives = fit_drive_speeds(log, pp)
+    say('  drives (from this run): ' + '; '.join(f'{m.upper()} {drives.notes[m]}'
+                                                for m in ('m1', 'm2')))
+    if drives.overrides:
+        try:
+            pp = pp.replace(**drives.overrides)
+        except ParameterError as e:
+            raise ValidateError(f'the drives fitted from this run: {e}') from None
     impacts = find_impacts(log, pp)
     say(f'  environment: {sum(m.confirmed for m in impacts)} confirmed impact(s) of '
         f'{len(impacts)} candidate(s)' + ('; free motion' if not any(m.confirmed
@@ -892,6 +1003,8 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
         'law_notes': law.notes, 'law_used': proto,
+        'drives': {'m1_plateau': _num(drives.m1_plateau, 1), 'm2_plateau': _num(drives.m2_plateau, 1),
+                   'overrides': drives.overrides, 'notes': drives.notes},
         'kt_for_commands': list(kt),
         'impacts': [dict(dataclasses.asdict(m), description=m.describe()) for m in impacts],
         'segments': [{'start_s': round(float(log.t[s.start]), 4),
