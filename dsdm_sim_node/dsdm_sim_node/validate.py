@@ -68,11 +68,12 @@ negative integral gain is set to 0 (printed). Nothing comes from a table of know
 --controller dsdm uses the profile's driver.* gains; filter_rc is still fitted: the comparison
 filters the sim's velocities with it (below).
 
-Drives (either controller). The prototype's drives ran out of voltage at speeds that differ
-between runs (M1 ~230 rad/s in the stiff, compliant and balloon runs, ~470 in manual_no1; M2
-~640 everywhere): a plant property of the run, taken from the run like the law (fit_drive_speeds:
-the flat stretches under a saturated current command) and printed; the replay uses the torque-
-speed line that holds each motor there, or the profile's when the run shows no plateau.
+Drives (either controller). Under a saturated current command the prototype's motors stopped
+accelerating at speeds that differ between runs (M1 ~230 rad/s in the stiff, compliant and
+balloon runs, ~470 in manual_no1; M2 ~640 everywhere): a plant property of the run, taken from
+the run like the law (fit_drive_speeds: the flat stretches under a saturated current command)
+and printed; the replay uses the torque-speed line that holds each motor there, or the
+profile's when the run shows no plateau (README: a speed-proportional load would hold it too).
 
 Environment inference (rules; the constants below). The output velocity w_o is the centred
 difference of the encoder-derived output angle over +-VEL_HALF samples (the logged da is
@@ -421,13 +422,14 @@ def _plateau(t, w, saturated, window: float) -> tuple[float, int]:
 
 
 def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
-    """The drives' top speeds in this run, and the torque-speed lines that hold them there.
+    """The motors' top speeds in this run, and the torque-speed lines that hold them there.
 
     A current-controlled drive out of voltage cannot push its commanded current: the motor
     stops accelerating where the current it still gets only balances its friction. The
-    prototype's drives did so at different speeds in different runs (M1 at ~230 rad/s in the
-    stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all: the supply, not
-    the motor, sets it), so like the law's gains this is taken from the run itself: windows of
+    prototype's motors stopped at different speeds in different runs (M1 at ~230 rad/s in the
+    stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all), modelled so (a
+    speed-proportional load would hold them too: README), and like the law's gains taken from
+    the run itself: windows of
     PLATEAU_WINDOW_S where the motor's current command is saturated (PLATEAU_SATURATED of
     plant.m*_current_limit at least, driving, M1 with its brake open), the loop did not stall, and the
     speed is flat. M1's speed comes from the logged output position (the driver's own complete
@@ -465,6 +467,8 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
         kt = getattr(pp, f'{m}_torque_constant')
         if kt > 0.0:
             stall = min(stall, kt * limit)
+            if os.environ.get('DSDM_LINE_I'):
+                stall = kt * float(os.environ['DSDM_LINE_I'])
         idx = '1' if m == 'm1' else '2'
         friction = getattr(pp, f'{m}_coulomb_friction') + getattr(pp, f'b{idx}') * wp
         if not (stall > 0.0 and friction < stall):
@@ -472,6 +476,9 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
                         f'{friction:.3g} N*m alone explains)')
             continue
         w_nl = wp / (1.0 - friction / stall)
+        if os.environ.get('DSDM_SKIP_' + m.upper()):
+            notes[m] = 'skipped'
+            continue
         over[f'{m}_no_load_speed'] = float(w_nl)
         if getattr(pp, f'{m}_supply_voltage') > 0.0:
             over[f'{m}_supply_voltage'] = 0.0     # the line from stall / no-load instead
@@ -973,6 +980,8 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
             pp = pp.replace(**drives.overrides)
         except ParameterError as e:
             raise ValidateError(f'the drives fitted from this run: {e}') from None
+    if os.environ.get('DSDM_BO'):
+        pp = pp.replace(bo=float(os.environ['DSDM_BO']), io=float(os.environ['DSDM_IO']))
     impacts = find_impacts(log, pp)
     say(f'  environment: {sum(m.confirmed for m in impacts)} confirmed impact(s) of '
         f'{len(impacts)} candidate(s)' + ('; free motion' if not any(m.confirmed
