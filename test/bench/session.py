@@ -292,9 +292,25 @@ def run_session(minutes: float = 10.0, churn: int = 50, record_every: float = 12
         'watchdog_error': wd.get('error', ''),
         'out': out,
     }
+    # a recorder that failed (e.g. it refused its output folder) did not load the pair
     res['ok'] = (faults == 0 and trips == 0 and wd['within_goal'] == kills and
-                 all(x == 0 for x in reports))
+                 all(x == 0 for x in reports) and
+                 all(r.get('exit') == 0 for r in records))
     return res
+
+
+def _clear_previous_outputs(out: str) -> int:
+    """Remove the bag_N / bag_N_report folders an earlier session left in `out` (the recorder
+    refuses an existing output folder, and report would read the old bag); returns how many."""
+    import re
+    import shutil
+    n = 0
+    for name in os.listdir(out):
+        path = os.path.join(out, name)
+        if re.fullmatch(r'bag_\d+(_report)?', name) and os.path.isdir(path):
+            shutil.rmtree(path)
+            n += 1
+    return n
 
 
 def main(argv=None) -> int:
@@ -324,12 +340,20 @@ def main(argv=None) -> int:
               '--record-every >= 0, --kills >= 1', file=sys.stderr)
         return 2
     os.makedirs(args.out, exist_ok=True)
+    stale = _clear_previous_outputs(args.out)
+    if stale:
+        print(f'[session] removed {stale} bag(s) and report(s) of an earlier session in '
+              f'{args.out}', flush=True)
     try:
         r = run_session(args.minutes, args.churn, args.record_every, args.record_for,
                         args.kills, os.path.abspath(args.out), overrides=args.param)
     except ValueError as e:
         print(f'bench.session: {e}', file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print('bench.session: interrupted (every process it started was stopped; no '
+              'results.json written)', file=sys.stderr)
+        return 130
     with open(os.path.join(args.out, 'results.json'), 'w') as f:
         json.dump(r, f, indent=2)
     for k, v in r.items():
