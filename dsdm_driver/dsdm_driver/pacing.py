@@ -127,8 +127,7 @@ class DeadlineLoop:
 # its own (a fallback then would be followed a fraction of a period later by the sample's
 # cycle: two cycles for one sample, then one with two); and well under two, so that a silent
 # drive is noticed within ~2 periods and the fallback grid keeps the control rate from there
-import os as _os
-PHASE_SLACK = float(_os.environ.get("DSDM_PHASE_SLACK", "1.25"))
+PHASE_SLACK = 1.25
 
 
 class PhaseLock:

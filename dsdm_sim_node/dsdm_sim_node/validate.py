@@ -467,8 +467,6 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
         kt = getattr(pp, f'{m}_torque_constant')
         if kt > 0.0:
             stall = min(stall, kt * limit)
-            if os.environ.get('DSDM_LINE_I'):
-                stall = kt * float(os.environ['DSDM_LINE_I'])
         idx = '1' if m == 'm1' else '2'
         friction = getattr(pp, f'{m}_coulomb_friction') + getattr(pp, f'b{idx}') * wp
         if not (stall > 0.0 and friction < stall):
@@ -476,9 +474,6 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
                         f'{friction:.3g} N*m alone explains)')
             continue
         w_nl = wp / (1.0 - friction / stall)
-        if os.environ.get('DSDM_SKIP_' + m.upper()):
-            notes[m] = 'skipped'
-            continue
         over[f'{m}_no_load_speed'] = float(w_nl)
         if getattr(pp, f'{m}_supply_voltage') > 0.0:
             over[f'{m}_supply_voltage'] = 0.0     # the line from stall / no-load instead
@@ -980,8 +975,6 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
             pp = pp.replace(**drives.overrides)
         except ParameterError as e:
             raise ValidateError(f'the drives fitted from this run: {e}') from None
-    if os.environ.get('DSDM_BO'):
-        pp = pp.replace(bo=float(os.environ['DSDM_BO']), io=float(os.environ['DSDM_IO']))
     impacts = find_impacts(log, pp)
     say(f'  environment: {sum(m.confirmed for m in impacts)} confirmed impact(s) of '
         f'{len(impacts)} candidate(s)' + ('; free motion' if not any(m.confirmed
