@@ -386,7 +386,7 @@ def fit_law(log: hl.HardwareLog) -> LawFit:
 
 
 # ---- the drives' top speeds ------------------------------------------------------------------
-PLATEAU_WINDOW_S = 0.06      # [s] a plateau is this long at least, the command saturated throughout
+PLATEAU_WINDOW_S = 0.06      # [s] a plateau window: the command saturated throughout
 PLATEAU_FLAT = 400.0         # [rad/s^2] |slope| below this is flat (free acceleration: ~6000)
 PLATEAU_MIN_SPEED = 100.0    # [rad/s] slower is a motor held by a contact, not by its drive
 PLATEAU_MIN_WINDOWS = 2      # flat windows needed before the run's plateau is believed
@@ -429,12 +429,11 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     prototype's motors stopped at different speeds in different runs (M1 at ~230 rad/s in the
     stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all), modelled so (a
     speed-proportional load would hold them too: README), and like the law's gains taken from
-    the run itself: windows of
-    PLATEAU_WINDOW_S where the motor's current command is saturated (PLATEAU_SATURATED of
-    plant.m*_current_limit at least, driving, M1 with its brake open), the loop did not stall, and the
-    speed is flat. M1's speed comes from the logged output position (the driver's own complete
-    sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2), not from M1's readings, which glitch
-    at speed. The no-load speed of the line stall (1 - w / w_nl) that leaves exactly the
+    the run itself: windows of PLATEAU_WINDOW_S where the motor's current command is saturated
+    (PLATEAU_SATURATED of plant.m*_current_limit at least, driving, M1 with its brake open),
+    the loop did not stall, and the speed is flat. M1's speed comes from the logged output
+    position (the driver's own complete sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2),
+    not from M1's readings, which glitch at speed. The no-load speed of the line stall (1 - w / w_nl) that leaves exactly the
     profile's friction (Coulomb + viscous) at the plateau is the override; a run with no
     plateau, or one that friction alone explains, keeps the profile's line."""
     t = log.t
@@ -1005,7 +1004,8 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
         'law_notes': law.notes, 'law_used': proto,
-        'drives': {'m1_plateau': _num(drives.m1_plateau, 1), 'm2_plateau': _num(drives.m2_plateau, 1),
+        'drives': {'m1_plateau': _num(drives.m1_plateau, 1),
+                   'm2_plateau': _num(drives.m2_plateau, 1),
                    'overrides': drives.overrides, 'notes': drives.notes},
         'kt_for_commands': list(kt),
         'impacts': [dict(dataclasses.asdict(m), description=m.describe()) for m in impacts],
