@@ -433,9 +433,10 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     (PLATEAU_SATURATED of plant.m*_current_limit at least, driving, M1 with its brake open),
     the loop did not stall, and the speed is flat. M1's speed comes from the logged output
     position (the driver's own complete sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2),
-    not from M1's readings, which glitch at speed. The no-load speed of the line stall (1 - w / w_nl) that leaves exactly the
-    profile's friction (Coulomb + viscous) at the plateau is the override; a run with no
-    plateau, or one that friction alone explains, keeps the profile's line."""
+    not from M1's readings, which glitch at speed. The no-load speed of the line
+    stall (1 - w / w_nl) that leaves exactly the profile's friction (Coulomb + viscous) at the
+    plateau is the override; a run with no plateau, or one that friction alone explains, keeps
+    the profile's line."""
     t = log.t
     n = len(t)
     h = VEL_HALF
