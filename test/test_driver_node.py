@@ -162,11 +162,12 @@ def test_constant_speed_downshift_prep_on_vs_off(pair_factory, record_property):
     |w1| < w_eps against the encoder noise either; the best ratio over speeds is ~3x."""
     t_shift = T0 + 0.6
     results = {}
-    for prep in (True, False):
-        schedule = _constant_speed_schedule(t_shift)
-        pair = pair_factory('free_motion', duration=t_shift + 0.3, driver_params=(
-            f'driver.preparation_enabled:={"true" if prep else "false"}',
-            'driver.auto_downshift_on_contact:=false')).start(schedule)
+    schedule = _constant_speed_schedule(t_shift)
+    # both pairs at once (each in its namespace; lockstep waits on round trips, not on the CPU)
+    pairs = {prep: pair_factory('free_motion', duration=t_shift + 0.3, driver_params=(
+        f'driver.preparation_enabled:={"true" if prep else "false"}',
+        'driver.auto_downshift_on_contact:=false')).start(schedule) for prep in (True, False)}
+    for prep, pair in pairs.items():
         pair.wait_sim_done()
         states = pair.probe.messages('state')
         pair.assert_schedule_applied(schedule, states)
