@@ -430,8 +430,7 @@ class ShiftController:
             self._request = a.request
             self._belief_timer.start()
         # detector prediction for the next interval (_predicted_accel)
-        self._pred_hs = machine.phase == PHASE_HIGH_SPEED
-        self._pred_w_o, self._pred_w1 = w_o, mon.w1
+        self._hold_prediction(machine.phase == PHASE_HIGH_SPEED, w_o)
         self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive, mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)
         return o
@@ -490,6 +489,22 @@ class ShiftController:
         r = self.residual
         return self.model.hs_accel(self._pred_w_o, self._pred_w1, r.tau1, r.tau2, 0.0)[0]
 
+    def _run_detector(self) -> bool:
+        """The detector on this sample (both laws): its residual into the output, a contact
+        counted. True when it fired."""
+        fired = self.detector.update(self.drive_clock.now, self._detector_velocity(),
+                                     self._predicted_accel())
+        self.out.contact_residual = self.detector.residual
+        if fired:
+            self.counters.contacts_detected += 1
+        return fired
+
+    def _hold_prediction(self, free_hs: bool, w_o: float) -> None:
+        """What _predicted_accel needs at the next sample: whether this cycle commanded HS with
+        the brake free, and its velocities."""
+        self._pred_hs = free_hs
+        self._pred_w_o, self._pred_w1 = w_o, self.monitor.w1
+
     def _detect_contact(self, t: float, new_fb: bool, mode_cmd: int, target: int):
         """The contact detector (steady HS only, on new samples whose velocity the encoders
         confirm: not on the first sample after a start, which has only the drive's velocity).
@@ -497,11 +512,8 @@ class ShiftController:
         mon = self.monitor
         if not (self.machine.phase == PHASE_HIGH_SPEED and new_fb and mon.estimated):
             return False, target
-        fired = self.detector.update(self.drive_clock.now, self._detector_velocity(),
-                                     self._predicted_accel())
-        self.out.contact_residual = self.detector.residual
+        fired = self._run_detector()
         if fired:
-            self.counters.contacts_detected += 1
             if self.drv.auto_downshift_on_contact and target == MODE_HIGH_SPEED:
                 self.request.latch_contact(mode_cmd)
                 self.counters.auto_downshifts += 1
@@ -589,11 +601,7 @@ class ShiftController:
         if machine.phase not in FAILSAFE_PHASES:
             if machine.phase == PHASE_HIGH_SPEED and not engaged and new_fb and mon.estimated:
                 # the detector reports a contact; the commander decides on the shift
-                fired = self.detector.update(self.drive_clock.now, self._detector_velocity(),
-                                             self._predicted_accel())
-                o.contact_residual = self.detector.residual
-                if fired:
-                    self.counters.contacts_detected += 1
+                fired = self._run_detector()
             a.feed_forward(tau_d, mode_cmd, f.expected_impulse)
             machine.follow(t, new_fb, self._fb_dt, self._fb_w1, mode_cmd, a.i_ff, a.i_ff_hf,
                            a.w1_desired, engaged, mon.sensed, mon.w1, mon.est1.q)
@@ -603,8 +611,7 @@ class ShiftController:
             self._request = a.request
             self._belief_timer.start()
         free = not (a.request or engaged)        # brake open and not requested
-        self._pred_hs = machine.phase == PHASE_HIGH_SPEED and free
-        self._pred_w_o, self._pred_w1 = w_o, mon.w1
+        self._hold_prediction(machine.phase == PHASE_HIGH_SPEED and free, w_o)
         self.residual.commanded(a.tau1, a.tau2, a.enable and mon.drive and free,
                                 mon.answer_seq)
         self._fill(engaged, mode_cmd, stale, fired, w_o)

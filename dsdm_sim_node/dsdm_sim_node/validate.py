@@ -467,8 +467,7 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
         kt = getattr(pp, f'{m}_torque_constant')
         if kt > 0.0:
             stall = min(stall, kt * limit)
-        idx = '1' if m == 'm1' else '2'
-        friction = getattr(pp, f'{m}_coulomb_friction') + getattr(pp, f'b{idx}') * wp
+        friction = getattr(pp, f'{m}_coulomb_friction') + getattr(pp, f'b{m[1]}') * wp
         if not (stall > 0.0 and friction < stall):
             notes[m] = (f'profile (plateau {wp:.0f} rad/s, which the profile\'s friction '
                         f'{friction:.3g} N*m alone explains)')

@@ -253,8 +253,7 @@ def run_benchmark(duration: float = 30.0, rate: float = 1000.0, namespace: str |
             # the sim and the driver lose too (two samples in one cycle, or none)
             'baseline_skipped_pct': 100.0 * baseline['skipped'] / max(1, baseline['periods']),
             'baseline_period_max_ms': baseline['max_ns'] * 1e-6,
-            # the other floor: CPU time the hypervisor took from this VM during the run (a
-            # whole vCPU stolen for a few ms holds a sample in the reception thread on it)
+            # the other floor: CPU time the hypervisor took from this VM during the run
             'host_steal_pct': 100.0 * (steal1[0] - steal0[0]) / max(1, steal1[1] - steal0[1]),
             'driver_cpu_per_cycle_us': 1e6 * (cpu1 - cpu0) / cycles if cycles else math.nan,
             'driver_cpu_fraction_of_a_core': (cpu1 - cpu0) / wall if wall > 0 else math.nan,
