@@ -57,7 +57,8 @@ def params(tmp_path_factory) -> str:
 
 def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
     """(raw 15-column log, time of the first contact) of the sim itself under the prototype
-    law; env: the scenario's environment (default: the stiff wall)."""
+    law; env: the scenario's environment (default: the stiff wall); f_push: the effort, or a
+    function of time giving it until the contact."""
     pp, dp, sp = V.load_params(params)
     kt1, kt2 = pp.m1_torque_constant, pp.m2_torque_constant
     env = env or {'type': 'fixed_obstacle', 'position': WALL, 'restitution': RESTITUTION}
@@ -69,7 +70,7 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
     def command(t):
         c = st['contact']
         if not c == c:                                # HS until the impact
-            return f_push, MODE_HIGH_SPEED
+            return (f_push(t) if callable(f_push) else f_push), MODE_HIGH_SPEED
         if t < c + 0.005:
             return f_push, MODE_HIGH_SPEED
         if t < c + 0.4:                               # the authors' commander: HF after it
@@ -284,6 +285,48 @@ def test_a_drive_out_of_voltage_is_found_from_its_plateau(params, tmp_path):
     res = V.run_validation(str(path), str(unaware), 'prototype', lead=None)
     assert res['drives']['overrides']['m1_no_load_speed'] == pytest.approx(w_nl, rel=0.05)
     assert res['rms']['w1'] < 0.05 * w_p, res['rms']
+
+
+def test_a_plateau_held_by_a_viscous_load_is_told_from_a_line(params, tmp_path):
+    """A synthetic free run on a plant whose M1 has no line but a strong viscous load: 8 A
+    until it sits on its plateau, then a command of ~4 A (G1 f 12.7 A, then 4.2 A, less the
+    law's nullspace term). The plateau alone could be either
+    (the line test above); the slow-down at once on the lower command is the load's, and the
+    fit takes it, with the viscous coefficient that holds the plateau (closed form)."""
+    pp, _, _ = V.load_params(params)
+    stall = pp.m1_torque_constant * pp.m1_current_limit
+    b_true = 4.6e-4
+    text = Path(params).read_text()
+    # the driver's limit above the drive's 8 A: the law's own clamp saturates the current
+    for key, value in (('m1_no_load_speed', V.NO_LINE_SPEED), ('m1_stall_torque', 2 * stall),
+                       ('m1_torque_limit', 2 * stall), ('b1', b_true)):
+        text, n = re.subn(rf'^(\s+{key}:)\s*[-0-9.e]+', rf'\g<1> {value}', text, count=1,
+                          flags=re.M)
+        assert n == 1, key
+    loaded = tmp_path / 'loaded_m1.yaml'
+    loaded.write_text(text)
+    raw, _ = synthetic_run(str(loaded), env={'type': 'free'}, seconds=1.0,
+                           f_push=lambda t: 0.3 if t < 0.6 else 0.1)
+    path = tmp_path / 'syn_load.npy'
+    np.save(path, raw)
+    # fitted on a profile with the drive's 8 A but the base's line and viscous friction
+    unaware = tmp_path / 'unaware.yaml'
+    unaware.write_text(re.sub(r'^(\s+b1:)\s*[-0-9.e]+', rf'\g<1> {pp.b1:.6e}', re.sub(
+        r'^(\s+m1_no_load_speed:)\s*[-0-9.e]+', r'\g<1> 2000.0', text, count=1, flags=re.M),
+        count=1, flags=re.M))
+    pp, _, _ = V.load_params(str(unaware))
+    fit = V.fit_drive_speeds(V.load_run(str(path), pp), pp)
+    c = pp.m1_coulomb_friction
+    w_p = (stall - c) / (b_true + stall / V.NO_LINE_SPEED)
+    assert fit.m1_plateau == pytest.approx(w_p, rel=0.03), fit.notes
+    assert 'a load' in fit.notes['m1'], fit.notes
+    assert fit.overrides['b1'] == pytest.approx(b_true, rel=0.05), fit.notes
+    assert fit.overrides['m1_no_load_speed'] == V.NO_LINE_SPEED
+    # the same run on the line that holds that plateau fits clearly worse (the verdict's margin)
+    assert re.search(r'median error (\d+) counts on the line, (\d+) under', fit.notes['m1'])
+    line_err, load_err = map(int, re.search(r'median error (\d+) counts on the line, (\d+) '
+                                            r'under', fit.notes['m1']).groups())
+    assert load_err < V.LOAD_MARGIN * line_err, fit.notes
 
 
 def test_a_run_without_a_saturated_plateau_keeps_the_profiles_lines(synthetic, params):

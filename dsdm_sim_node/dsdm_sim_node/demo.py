@@ -95,6 +95,9 @@ def contact_table(name, res, seed_text, expected):
 # logs (stiff_no1/no5/no6: kp 9.6-9.8 mA per rad/s, ki 0.19-0.2 mA, filter 20-23 ms)
 AUTHORS_CONTACT_LAW = dict(shift_law='prototype', prototype_kp=0.0097, prototype_ki=0.0002,
                            prototype_filter_rc=0.021)
+# [Hz] the authors' loop (validate.sample_rate of their logs): their integral is a per-sample
+# sum, so their law runs at their rate (at 1 kHz its integral would act twice as fast)
+AUTHORS_RATE = 500.0
 CALIBRATED = (('stiff_object', ('stiff',)), ('compliant_object', ('compliant', 'ballon')))
 
 
@@ -135,8 +138,11 @@ def calibrated_contact(name: str, law: str, params: tuple) -> dict:
     def on_cycle(t, c, o, core):
         if o.contact_detected:
             st['hf'] = True
-    drv = dict(AUTHORS_CONTACT_LAW) if law == 'prototype' else {}
-    r = CL.run(name, 1.0, schedule, on_cycle=on_cycle, drv=drv, pp=pp, dp=dp, sp=sp)
+    drv, sim = {}, {}
+    if law == 'prototype':
+        drv = dict(AUTHORS_CONTACT_LAW, control_rate=AUTHORS_RATE)
+        sim = dict(rate=AUTHORS_RATE)
+    r = CL.run(name, 1.0, schedule, on_cycle=on_cycle, drv=drv, sim=sim, pp=pp, dp=dp, sp=sp)
     t0 = r.first_contact
     req = r.first(lambda x: x.brake_request, after=t0) if math.isfinite(t0) else None
     eng = r.first(lambda x: x.brake_engaged, after=t0) if math.isfinite(t0) else None

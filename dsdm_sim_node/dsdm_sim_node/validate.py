@@ -49,8 +49,10 @@ followed), never inside a sample gap over 10 ms, and not at all when there is no
 shift then stays in the previous piece). `--whole` replays the run in one piece from its first
 sample instead. Every piece starts a new controller.
 
-Rates. --controller prototype runs the sim and the driver at the log's median sample rate
-(~570 Hz: the law's integral is a per-sample sum and its gains were used at that rate), with
+Rates. --controller prototype runs the sim and the driver at the log's sample rate, samples per
+second with the loop stalls left out (sample_rate: 500 Hz in all twelve logs; the law's
+integral is a per-sample sum and its gains were used at that rate; not 1 / the median gap,
+~570 Hz, since the gaps are bimodal around 1.6 and 2.6 ms), with
 sim.velocity_filter_tau = 0 (the law filters m1_velocity itself with the fitted filter_rc, the
 filter that made the logged w1). --controller dsdm runs at the profile's sim.rate (1 kHz).
 
@@ -72,8 +74,13 @@ Drives (either controller). Under a saturated current command the prototype's mo
 accelerating at speeds that differ between runs (M1 ~230 rad/s in the stiff, compliant and
 balloon runs, ~470 in manual_no1; M2 ~640 everywhere): a plant property of the run, taken from
 the run like the law (fit_drive_speeds: the flat stretches under a saturated current command)
-and printed; the replay uses the torque-speed line that holds each motor there, or the
-profile's when the run shows no plateau (README: a speed-proportional load would hold it too).
+and printed. What holds a motor there, a drive out of voltage (a torque-speed line) or a
+speed-proportional load at the full current, the plateau alone cannot tell; the run's own free
+motion at speed on a lower command can (on a line the motor keeps its speed until the command
+falls below the line, under a load it slows at once): both are replayed open loop over those
+windows (identify's output error) and the replay uses the one that fits clearly better
+(_line_or_load; the line when nothing tells them apart), or the profile's line when the run
+shows no plateau.
 
 Environment inference (rules; the constants below). The output velocity w_o is the centred
 difference of the encoder-derived output angle over +-VEL_HALF samples (the logged da is
@@ -391,6 +398,9 @@ PLATEAU_FLAT = 400.0         # [rad/s^2] |slope| below this is flat (free accele
 PLATEAU_MIN_SPEED = 100.0    # [rad/s] slower is a motor held by a contact, not by its drive
 PLATEAU_MIN_WINDOWS = 2      # flat windows needed before the run's plateau is believed
 PLATEAU_SATURATED = 0.95     # [-] of plant.m*_current_limit: a command this high is saturated
+NO_LINE_SPEED = 1e5          # [rad/s] the no-load speed of "no line" (the schema's largest)
+LOAD_WINDOWS = 12            # at most this many of the run's windows judge line against load
+LOAD_MARGIN = 0.9            # the load is taken when it fits them this much better, else the line
 
 
 @dataclasses.dataclass
@@ -433,10 +443,11 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     (PLATEAU_SATURATED of plant.m*_current_limit at least, driving, M1 with its brake open),
     the loop did not stall, and the speed is flat. M1's speed comes from the logged output
     position (the driver's own complete sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2),
-    not from M1's readings, which glitch at speed. The no-load speed of the line
-    stall (1 - w / w_nl) that leaves exactly the profile's friction (Coulomb + viscous) at the
-    plateau is the override; a run with no plateau, or one that friction alone explains, keeps
-    the profile's line."""
+    not from M1's readings, which glitch at speed. Two overrides hold the motor at the
+    plateau: the line stall (1 - w / w_nl) that leaves exactly the profile's friction (Coulomb
+    + viscous) there, or no line (w_nl = NO_LINE_SPEED) and the viscous friction that takes the
+    full current there; _line_or_load picks one from the run's own motion. A run with no
+    plateau, or one that friction alone explains, keeps the profile's line."""
     t = log.t
     n = len(t)
     h = VEL_HALF
@@ -448,6 +459,7 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     w1 = pp.r1 * (wo - w2 / pp.r2)
     ok = ~(log.stall | log.m2_spike) & np.isfinite(wo)
     over, notes, plateaus = {}, {}, {}
+    records = None
     for m, cmd, w, extra in (
             ('m1', log.m1_current_command, w1, log.mode_real != MODE_HIGH_FORCE),
             ('m2', log.m2_current_command, w2, np.ones(n, bool))):
@@ -473,13 +485,75 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
                         f'{friction:.3g} N*m alone explains)')
             continue
         w_nl = wp / (1.0 - friction / stall)
-        over[f'{m}_no_load_speed'] = float(w_nl)
+        line = {f'{m}_no_load_speed': float(w_nl), f'{m}_stall_torque': float(stall)}
         if getattr(pp, f'{m}_supply_voltage') > 0.0:
-            over[f'{m}_supply_voltage'] = 0.0     # the line from stall / no-load instead
-        over[f'{m}_stall_torque'] = float(stall)
-        notes[m] = (f'plateau {wp:.0f} rad/s in {k} windows of {PLATEAU_WINDOW_S * 1e3:.0f} ms '
-                    f'-> no-load speed {w_nl:.0f} rad/s')
+            line[f'{m}_supply_voltage'] = 0.0     # the line from stall / no-load instead
+        # the same plateau held by a viscous load at the full current (no line)
+        b_load = (stall * (1.0 - wp / NO_LINE_SPEED) - getattr(pp, f'{m}_coulomb_friction')) / wp
+        load = dict(line, **{f'{m}_no_load_speed': NO_LINE_SPEED, f'b{m[1]}': float(b_load)})
+        head = f'plateau {wp:.0f} rad/s in {k} windows of {PLATEAU_WINDOW_S * 1e3:.0f} ms'
+        if records is None:
+            records = _record(log, pp)
+        verdict, why = _line_or_load(records, pp, m, w, cmd, limit, wp, line, load,
+                                     extra)
+        if verdict == 'load':
+            over.update(load)
+            notes[m] = f'{head} -> a load: viscous {b_load:.3g} N*m*s/rad, no line ({why})'
+        else:
+            over.update(line)
+            notes[m] = f'{head} -> no-load speed {w_nl:.0f} rad/s ({why})'
     return DriveFit(plateaus['m1'], plateaus['m2'], over, notes)
+
+
+def _record(log: hl.HardwareLog, pp):
+    """The run as identify's Record: the commanded currents as the torques (kt i)."""
+    from .identify import Record
+    locked = log.mode_real == MODE_HIGH_FORCE
+    kt1, kt2 = _kt(pp)
+    return Record(log.source, log.t, log.m1_position, log.m2_position, log.m1_velocity,
+                  log.m2_velocity, locked, kt1 * log.m1_current_command,
+                  kt2 * log.m2_current_command, locked.copy(), np.ones(len(log), bool))
+
+
+def _line_or_load(rec, pp, m: str, w, cmd, limit: float, wp: float, line: dict, load: dict,
+                  free) -> tuple[str, str]:
+    """Which of the two explanations of a plateau (a drive out of voltage: a line; or a
+    viscous load at the full current) fits the run's own free motion at speed better.
+
+    Under a saturated command both give the same motion (an acceleration falling linearly to 0
+    at the plateau), so only windows where the motor runs fast (above half its plateau) on a
+    command below saturation tell them apart: on a line the motor holds its speed until the
+    command falls below the line, under a load it slows at once. Those windows of identify's
+    (0.2 s, one brake state, no stall; M1 with its brake open) are replayed open loop through
+    the plant on both (identify's output error, initial velocities projected out, on this
+    motor's angle), and the load is taken when its median window error is below LOAD_MARGIN
+    of the line's; with no such window, or no clear winner, the line."""
+    from . import identify
+    fast = np.abs(w) > 0.5 * wp
+    telling = fast & (np.abs(cmd) < PLATEAU_SATURATED * limit) & free
+    wins = [x for x in identify.windows(rec)
+            if (m == 'm2' or not x.locked) and telling[x.i0:x.i1].any()]
+    if not wins:
+        return 'line', 'no window at speed on an unsaturated command to tell a load from it'
+    if len(wins) > LOAD_WINDOWS:
+        pick = np.linspace(0, len(wins) - 1, LOAD_WINDOWS).round().astype(int)
+        wins = [wins[i] for i in sorted(set(pick))]
+    err = {}
+    for name, o in (('line', line), ('load', load)):
+        try:
+            q = pp.replace(**o)
+        except ParameterError:
+            err[name] = math.inf
+            continue
+        per = []
+        for x in wins:
+            r = identify.window_residual(q, x)      # [M1's counts, M2's counts]
+            r = r[:len(r) // 2] if m == 'm1' else r[len(r) // 2:]
+            per.append(float(np.sqrt(np.mean(r * r))))
+        err[name] = float(np.median(per))
+    verdict = 'load' if err['load'] < LOAD_MARGIN * err['line'] else 'line'
+    return verdict, (f'{len(wins)} windows at speed: median error {err["line"]:.0f} counts on '
+                     f'the line, {err["load"]:.0f} under the load')
 
 
 # ---- environment inference --------------------------------------------------------------------
@@ -834,6 +908,16 @@ def _first(mask: np.ndarray, lo: int, hi: int) -> int:
     return lo + int(idx[0]) if idx.size else -1
 
 
+def sample_rate(log: hl.HardwareLog) -> float:
+    """[Hz] samples per second of the run, its loop stalls left out: the rate of the law's
+    per-sample integral. Not 1 / the median gap: the prototype's gaps are bimodal (~1.6 and
+    ~2.6 ms at a mean of 2.000 ms in all twelve logs, a 500 Hz loop), and 1 / median (~570 Hz)
+    would sum 14 % more samples per second than the hardware did."""
+    gap = np.diff(log.t)
+    gap = gap[gap <= hl.STALL_GAP_S]
+    return 1.0 / float(np.mean(gap)) if gap.size else math.nan
+
+
 def stall_excess_ms(log: hl.HardwareLog, e) -> float:
     """[ms] the stalls' excess over the median gap inside (command, k_real follows]: the gaps
     over hl.STALL_GAP_S, less one median gap each."""
@@ -940,7 +1024,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     med_gap = float(np.median(np.diff(log.t)))
     law = fit_law(log)
     proto = controller == SHIFT_LAW_PROTOTYPE
-    rate = float(round(1.0 / med_gap)) if proto else float(sp.rate)
+    rate = float(round(sample_rate(log))) if proto else float(sp.rate)
     drv = dict(shift_law=controller)
     if proto:
         drv.update(law.driver_overrides())
