@@ -419,3 +419,15 @@ def test_one_closed_loop_and_no_rclpy():
     code = ('import sys, dsdm_sim_node.validate; '
             'sys.exit(1 if "rclpy" in sys.modules else 0)')
     assert subprocess.run([sys.executable, '-c', code], timeout=60).returncode == 0
+
+
+def test_the_laws_rate_is_the_runs_samples_per_second():
+    """The authors' law sums once per sample: its rate is samples per second (stalls left
+    out), not 1 / the median gap, which a bimodal loop (gaps of 1.6 and 2.6 ms, as theirs)
+    puts 25 % too high here."""
+    import types
+    gaps = np.tile([0.0016, 0.0016, 0.0026, 0.0016, 0.0026], 400)      # mean 2.0 ms
+    gaps[1000] = 0.021                                                  # one loop stall
+    log = types.SimpleNamespace(t=np.concatenate([[0.0], np.cumsum(gaps)]))
+    assert V.sample_rate(log) == pytest.approx(500.0, rel=1e-3)
+    assert 1.0 / np.median(gaps) == pytest.approx(625.0)
