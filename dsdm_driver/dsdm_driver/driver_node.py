@@ -85,11 +85,23 @@ class _AppSide:
     def __init__(self, node, name: str, polled):
         pre = f'{name}/' if name else ''
         self.name = name
-        self.state_pub = node.create_publisher(State, pre + 'dsdm/state', writer_qos(STATE_QOS))
+        self._state_topic = pre + 'dsdm/state'
+        self._state_realtime = False
+        self.state_pub = node.create_publisher(State, self._state_topic, writer_qos(STATE_QOS))
         self.joint_pub = node.create_publisher(JointState, pre + 'joint_states', 10)
         self.cmd_sub = node.create_subscription(Command, pre + 'dsdm/command', lambda m: None,
                                                 COMMAND_QOS, callback_group=polled)
         self.torque_enabled = True         # ~/enable while no loop runs (the loop owns it then)
+
+    def use_pacing(self, node, realtime: bool) -> None:
+        """On configure: the state writer's history for the pacing (qos.writer_qos). One of
+        the other depth is replaced; its readers match the new one at once, and nothing is
+        published on it before the loop runs."""
+        if realtime != self._state_realtime:
+            node.destroy_publisher(self.state_pub)
+            self.state_pub = node.create_publisher(State, self._state_topic,
+                                                   writer_qos(STATE_QOS, realtime))
+            self._state_realtime = realtime
 
 
 class DriverNode(LifecycleNode):
@@ -228,9 +240,11 @@ class DriverNode(LifecycleNode):
             drv = prm.driver_params(values)
             ctrl = ShiftController(prm.plant_params(values), drv)
             pre = f'{app.name}/' if app.name else ''
+            realtime = drv.pacing == 'realtime'
+            app.use_pacing(self, realtime)
             # hardware interface (a plain publisher: the fail-safe must go out in every state)
             effort_pub = self.create_publisher(ActuatorEffort, pre + 'dsdm/hw/effort',
-                                               writer_qos(HW_QOS))
+                                               writer_qos(HW_QOS, realtime))
             fb_sub = self.create_subscription(ActuatorFeedback, pre + 'dsdm/hw/feedback',
                                               lambda m: None, HW_QOS,
                                               callback_group=self._polled, raw=True)

@@ -157,11 +157,15 @@ class SimJoint:
         self.label = f'{name}: ' if name else ''
         self.core = SimCore(self.pp, self.sp, scenario, log=self._log)
         self._logger = node.get_logger()
-        # a deep writer history: the lockstep does not wait for recorders (qos.writer_qos)
+        # the writer histories of the pacing (qos.writer_qos): deep in lockstep, which does not
+        # wait for recorders; shallower in realtime, where a deep one stalls this process
         self.fb_topic = prefix + 'dsdm/hw/feedback'
         self.effort_topic = prefix + 'dsdm/hw/effort'
-        self.pub_fb = node.create_publisher(ActuatorFeedback, self.fb_topic, writer_qos(HW_QOS))
-        self.pub_truth = node.create_publisher(SimTruth, prefix + 'dsdm/sim/truth', TRUTH_QOS)
+        realtime = self.sp.pacing == 'realtime'
+        self.pub_fb = node.create_publisher(ActuatorFeedback, self.fb_topic,
+                                            writer_qos(HW_QOS, realtime))
+        self.pub_truth = node.create_publisher(SimTruth, prefix + 'dsdm/sim/truth',
+                                               writer_qos(TRUTH_QOS, realtime))
         self.sub_effort = node.create_subscription(
             ActuatorEffort, self.effort_topic, lambda m: None, HW_QOS,
             callback_group=PolledCallbackGroup(), raw=True)
