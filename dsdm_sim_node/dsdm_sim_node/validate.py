@@ -913,9 +913,10 @@ def sample_rate(log: hl.HardwareLog) -> float:
     per-sample integral. Not 1 / the median gap: the prototype's gaps are bimodal (~1.6 and
     ~2.6 ms at a mean of 2.000 ms in all twelve logs, a 500 Hz loop), and 1 / median (~570 Hz)
     would sum 14 % more samples per second than the hardware did."""
-    gap = np.diff(log.t)
-    gap = gap[gap <= hl.STALL_GAP_S]
-    return 1.0 / float(np.mean(gap)) if gap.size else math.nan
+    gaps = np.diff(log.t)
+    steady = gaps[gaps <= hl.STALL_GAP_S]
+    # a run slower than a stall's gap throughout (not the prototype's): its median rate
+    return 1.0 / float(np.mean(steady) if steady.size else np.median(gaps))
 
 
 def stall_excess_ms(log: hl.HardwareLog, e) -> float:
