@@ -193,10 +193,15 @@ def windows(rec: Record, length: float = 0.2, max_windows: int = 0) -> list[Wind
             i = j
         else:
             i += max(1, (j - i) // 4)
-    if max_windows and len(out) > max_windows:
-        pick = np.linspace(0, len(out) - 1, max_windows).round().astype(int)
-        out = [out[k] for k in sorted(set(pick))]
-    return out
+    return evenly(out, max_windows) if max_windows else out
+
+
+def evenly(items: list, n: int) -> list:
+    """At most n of `items`, evenly spread over them, in order (all when there are fewer)."""
+    if len(items) <= n:
+        return items
+    pick = np.linspace(0, len(items) - 1, n).round().astype(int)
+    return [items[k] for k in sorted(set(pick))]
 
 
 def simulate(pp, win: Window, w1_0: float | None = None, w2_0: float | None = None

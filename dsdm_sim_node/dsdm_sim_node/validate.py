@@ -437,9 +437,9 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     A current-controlled drive out of voltage cannot push its commanded current: the motor
     stops accelerating where the current it still gets only balances its friction. The
     prototype's motors stopped at different speeds in different runs (M1 at ~230 rad/s in the
-    stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all), modelled so (a
-    speed-proportional load would hold them too: README), and like the law's gains taken from
-    the run itself: windows of PLATEAU_WINDOW_S where the motor's current command is saturated
+    stiff, compliant and balloon runs, ~470 in manual_no1; M2 at ~640 in all), or a
+    speed-proportional load held them there (below); like the law's gains, taken from the run
+    itself: windows of PLATEAU_WINDOW_S where the motor's current command is saturated
     (PLATEAU_SATURATED of plant.m*_current_limit at least, driving, M1 with its brake open),
     the loop did not stall, and the speed is flat. M1's speed comes from the logged output
     position (the driver's own complete sum) and M2's drive velocity, w1 = R1 (w_o - w2 / R2),
@@ -535,9 +535,7 @@ def _line_or_load(rec, pp, m: str, w, cmd, limit: float, wp: float, line: dict, 
             if (m == 'm2' or not x.locked) and telling[x.i0:x.i1].any()]
     if not wins:
         return 'line', 'no window at speed on an unsaturated command to tell a load from it'
-    if len(wins) > LOAD_WINDOWS:
-        pick = np.linspace(0, len(wins) - 1, LOAD_WINDOWS).round().astype(int)
-        wins = [wins[i] for i in sorted(set(pick))]
+    wins = identify.evenly(wins, LOAD_WINDOWS)
     err = {}
     for name, o in (('line', line), ('load', load)):
         try:
