@@ -84,36 +84,10 @@ def _check_summary(res):
     return ev, ref
 
 
-CONTACTS = (('stiff_object', 0.5), ('fixed_ground', 0.6), ('compliant_object', 0.6))
-
-
-def _quiet_experiment(name, out_dir, namespace, **kw):
-    """run_experiment without progress lines (a worker process's entry point)."""
-    return run_experiment(name, out_dir, namespace=namespace, progress=lambda *_: None, **kw)
-
-
-def _in_parallel(runs: dict, timeout: float = 300.0) -> dict:
-    """{key: ExperimentResult} of {key: (args, kwargs)} of _quiet_experiment, all at once, each
-    in its own process and namespace: a lockstep run waits on round trips more than on the
-    CPU, and the report's pyplot is per process."""
-    import concurrent.futures
-    import multiprocessing
-    with concurrent.futures.ProcessPoolExecutor(
-            len(runs), mp_context=multiprocessing.get_context('spawn')) as pool:
-        futures = {k: pool.submit(_quiet_experiment, *a, **kw) for k, (a, kw) in runs.items()}
-        return {k: f.result(timeout=timeout) for k, f in futures.items()}
-
-
-@pytest.fixture(scope='module')
-def contact_runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp('contacts')
-    return _in_parallel({name: ((name, str(out / name), f'/demo_{name}_{os.getpid()}'),
-                                {'duration': duration}) for name, duration in CONTACTS})
-
-
-@pytest.mark.parametrize('name', [name for name, _ in CONTACTS])
-def test_contact_scenario(contact_runs, name):
-    res = contact_runs[name]
+@pytest.mark.parametrize('name,duration', [('stiff_object', 0.5), ('fixed_ground', 0.6),
+                                           ('compliant_object', 0.6)])
+def test_contact_scenario(tmp_path, name, duration):
+    res = run_experiment(name, str(tmp_path / name), duration=duration, progress=lambda *_: None)
     ev, ref = _check_summary(res)
     assert ev['trigger'] == 'contact'
     assert ev['m1_speed_at_engagement'] < DRV.w_eps
@@ -136,12 +110,10 @@ def test_contact_scenario(contact_runs, name):
 
 def test_constant_speed_shift_with_and_without_preparation(tmp_path):
     ev = {}
-    runs = _in_parallel({prep: (('constant_speed_shift', str(tmp_path / str(prep)),
-                                 f'/demo_cs_{os.getpid()}_{prep:d}'),
-                                {'duration': 0.45,
-                                 'driver_overrides': {'driver.preparation_enabled': prep}})
-                         for prep in (False, True)})
-    for prep, res in runs.items():
+    for prep in (False, True):
+        res = run_experiment('constant_speed_shift', str(tmp_path / str(prep)), duration=0.45,
+                             driver_overrides={'driver.preparation_enabled': prep},
+                             progress=lambda *_: None)
         ev[prep], _ = _check_summary(res)
         assert ev[prep]['trigger'] == 'command'
     on, off = ev[True], ev[False]
