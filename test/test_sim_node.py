@@ -95,20 +95,23 @@ def ros_node(ros):
 
 
 def _start_responder(procs, ns, sim, rec, responder_args, match_timeout=30.0):
-    """The responder, once the sim has matched it: its sample 0 reached the recorder. A
-    responder that died fails the test with its log. One that is alive but unmatched after
-    `match_timeout` s (a DDS discovery miss between two fresh participants,
-    seen once on a loaded CI host) is replaced once, with a warning, rather than waiting out the
-    sim's 180 s; a second miss fails."""
+    """The responder, once the lockstep runs: sample 1 reached the recorder, so the sim and the
+    responder matched each other both ways (the sim publishes sample 0 once it sees the
+    responder's reader, and sample 1 only after the responder's first answer). A responder that
+    died fails the test with its log. One that is alive but unmatched after `match_timeout` s
+    (a DDS discovery miss between two fresh participants, seen on loaded CI hosts both ways:
+    the sim never saw the reader, and the sim saw it but the responder never got sample 0) is
+    replaced once, with a warning, rather than waiting out the sim's 180 s; a second miss
+    fails."""
     for attempt in (1, 2):
         resp = _responder(procs, ns, *responder_args)
         deadline = time.monotonic() + match_timeout
         while time.monotonic() < deadline:
-            if rec.data or sim.poll() is not None:
+            if len(rec.data) >= 2 or sim.poll() is not None:
                 return resp
             assert resp.poll() is None, f'responder exited:\n{procs.log(resp)}'
             time.sleep(0.02)
-        unmatched = (f'the sim has not matched the responder after {match_timeout} s\n'
+        unmatched = (f'no answer from the responder reached the sim after {match_timeout} s\n'
                      f'sim:\n{procs.log(sim)}\nresponder:\n{procs.log(resp)}')
         assert attempt == 1, unmatched
         print(f'WARNING: {unmatched}\nstarting another responder', file=sys.stderr)
