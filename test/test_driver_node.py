@@ -344,6 +344,33 @@ def test_realtime_diagnostics_parameters_enable_and_deactivate(pair_factory):
     pr.stop_playing()
 
 
+def test_use_sim_time_follows_the_sims_clock_and_can_be_turned_off(pair_factory):
+    """use_sim_time (the pair's lockstep driver has it): the driver's ROS clock is the sim's
+    /clock, which the control loop polls (ros_io.PolledSimTime, no executor wake-up per
+    message): /diagnostics, on a 1 s timer of that clock, is stamped once per second of sim
+    time. Set false at run time, the clock is the system's again."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    pair = pair_factory('free_motion', duration=3.5, topics=('state', 'diagnostics'))
+    pair.start(constant(0.0, HS, T0, 3.5))
+    pr, ns = pair.probe, pair.ns
+
+    def stamps():
+        return [stamp(m) for m in pr.messages('diagnostics')
+                if any(s.hardware_id == ns for s in m.status)]
+    assert pair.sim.wait(120) == 0, pair.logs()
+    pr.sync()
+    sim = stamps()
+    assert len(sim) >= 2 and all(0.5 < t <= 3.5 + 1e-9 for t in sim), sim
+    assert [round(b - a, 6) for a, b in zip(sim, sim[1:])] == [1.0] * (len(sim) - 1), sim
+    req = SetParameters.Request(parameters=[Parameter(
+        name='use_sim_time', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
+                                                  bool_value=False))])
+    assert pr.call(SetParameters, f'{ns}/dsdm_driver/set_parameters', req).results[0].successful
+    wait_for(lambda: stamps()[-1] > 1e9, 10, what='diagnostics stamped with the system clock')
+    assert abs(stamps()[-1] - time.time()) < 5.0
+
+
 @pytest.mark.flaky(reruns=2)   # wall clock on a shared 2-core VM: the only timed test here
 def test_realtime_watchdog_fault_and_clear(pair_factory, record_property):
     """Realtime pacing on both sides. The sim is killed: FAULT (FEEDBACK_TIMEOUT), zero torque

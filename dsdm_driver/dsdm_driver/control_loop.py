@@ -172,7 +172,7 @@ class ControlLoop:
     # ---- the two pacings --------------------------------------------------------------------
     def _run_realtime(self) -> None:
         stats, mono_ns, chans, ros2c = self.stats, time.monotonic_ns, self.channels, self.ros2c
-        batch = self._batch
+        batch, poll_sim_time = self._batch, self.node.poll_sim_time
         self._apply_realtime_scheduling()
         lock = self.phase = PhaseLock(self.drv.control_rate)
         waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
@@ -183,6 +183,7 @@ class ControlLoop:
                 waiter.wait(wait_ns)
             if not self._running:
                 break
+            poll_sim_time()
             complete = True
             for ch in chans:
                 got, n = take_latest(ch.fb_sub)
@@ -249,7 +250,7 @@ class ControlLoop:
             self.node.get_logger().warn('real-time scheduling: ' + '; '.join(problems))
 
     def _run_feedback(self) -> None:
-        mono_ns, chans = time.monotonic_ns, self.channels
+        mono_ns, chans, poll_sim_time = time.monotonic_ns, self.channels, self.node.poll_sim_time
         waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
         self._samples = [None] * len(chans)
         now = mono_ns()
@@ -262,6 +263,7 @@ class ControlLoop:
             waiter.wait(int(max(remaining, 0.0) * 1e9) + 1_000_000)
             if not self._running:
                 break
+            poll_sim_time()                # use_sim_time: the sim's /clock (ros_io)
             samples = self._samples
             for i, ch in enumerate(chans):
                 samples[i] = take_latest(ch.fb_sub)[0]

@@ -64,7 +64,7 @@ from .diagnostics import diagnostic_status, loop_window
 from .handoff import Handoff
 from .joint_channel import JointChannel
 from .qos import COMMAND_QOS, HW_QOS, STATE_QOS, writer_qos
-from .ros_io import PolledCallbackGroup, flush_publishers
+from .ros_io import PolledCallbackGroup, PolledSimTime, flush_publishers
 from . import ros_joint_params as JP
 from .ros_params import (RuntimeValidator, declare_section_parameters, ros_args_error,
                          undeclared_overrides)
@@ -104,7 +104,7 @@ class _AppSide:
             self._state_realtime = realtime
 
 
-class DriverNode(LifecycleNode):
+class DriverNode(PolledSimTime, LifecycleNode):
     """The DSDM driver: lifecycle, hardware topics and the 1 kHz loop around one
     ShiftController per actuator."""
 
@@ -548,6 +548,7 @@ def main(argv=None):
             node.trigger_activate()
         while rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            node.poll_sim_time()          # use_sim_time: /clock while no control loop runs
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

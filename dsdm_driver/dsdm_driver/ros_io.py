@@ -17,6 +17,7 @@ import time
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidHandle
 from rclpy.publisher import Publisher
+from rclpy.time_source import CLOCK_TOPIC as TIME_SOURCE_CLOCK_TOPIC
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
@@ -31,6 +32,62 @@ class PolledCallbackGroup(CallbackGroup):
 
     def ending_execution(self, entity) -> None:
         pass
+
+
+class PolledSimTime:
+    """Mixin for a Node (before the rclpy Node class in the bases): use_sim_time without an
+    executor wake-up per /clock message.
+
+    rclpy's TimeSource subscribes to /clock in the node's default callback group, so that with
+    use_sim_time the executor wakes, rebuilds its wait set and runs the callback for every
+    /clock message: at the lockstep sim's 1 kHz that thread alone took more CPU than the
+    control loop and held the GIL from it (the pair ran at 690 instead of 1900 steps/s). Here
+    that subscription goes into a PolledCallbackGroup instead, and whoever owns the time polls
+    it: `poll_sim_time()` takes what is queued and hands the newest message to the
+    TimeSource's callback (the ROS clock then reads it, as with rclpy's own subscription). The
+    control loop polls every cycle; the node's spin loop polls while no loop runs. A lock keeps
+    two pollers from applying messages out of order."""
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, *,
+                            callback_group=None, **kwargs):
+        if topic == TIME_SOURCE_CLOCK_TOPIC and callback_group is None:
+            sub = super().create_subscription(msg_type, topic, lambda msg: None, qos_profile,
+                                              callback_group=PolledCallbackGroup(), **kwargs)
+            with self._sim_time_lock():
+                self._sim_time = (sub, callback)
+            return sub
+        return super().create_subscription(msg_type, topic, callback, qos_profile,
+                                           callback_group=callback_group, **kwargs)
+
+    def destroy_subscription(self, subscription) -> bool:
+        # use_sim_time set to false at run time: the TimeSource destroys its subscription
+        with self._sim_time_lock():
+            if self._sim_time is not None and self._sim_time[0] is subscription:
+                self._sim_time = None
+        return super().destroy_subscription(subscription)
+
+    def _sim_time_lock(self):
+        lock = self.__dict__.get('_sim_time_guard')
+        if lock is None:       # first use: in Node.__init__ (the TimeSource), before ours
+            lock = self.__dict__['_sim_time_guard'] = threading.Lock()
+            self._sim_time = None
+        return lock
+
+    def poll_sim_time(self) -> None:
+        """Apply the newest /clock message, if use_sim_time and one came (cheap otherwise)."""
+        if self.__dict__.get('_sim_time') is None:
+            return
+        lock = self._sim_time_lock()
+        if not lock.acquire(False):
+            return                        # the other poller is at it
+        try:
+            if self._sim_time is not None:
+                sub, callback = self._sim_time
+                got, _n = take_latest(sub)
+                if got is not None:
+                    callback(got[0])
+        finally:
+            lock.release()
 
 
 def take(sub):

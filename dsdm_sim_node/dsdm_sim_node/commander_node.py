@@ -31,6 +31,7 @@ from rclpy.time import Time
 
 from dsdm_driver.conversions import stamp_to_seconds
 from dsdm_driver.qos import COMMAND_QOS, TRUTH_QOS
+from dsdm_driver.ros_io import PolledSimTime
 from dsdm_msgs.msg import Command, SimTruth
 
 VALID_MODES = (Command.MODE_HIGH_SPEED, Command.MODE_HIGH_FORCE)
@@ -91,7 +92,7 @@ class Schedule:
         return sorted(pts)
 
 
-class CommanderNode(Node):
+class CommanderNode(PolledSimTime, Node):
     def __init__(self, schedule: Schedule, lead: float, resend_period: float, duration: float,
                  wait_subscribers: int = 1, settle: float = 0.5, start_on_truth: bool = False):
         super().__init__('commander')
@@ -127,6 +128,7 @@ class CommanderNode(Node):
             self.base = stamp_to_seconds(msg.header.stamp)
 
     def _tick(self):
+        self.poll_sim_time()       # use_sim_time: the newest /clock (ros_io.PolledSimTime)
         if self.truth_sub is not None and self.base == self.base:
             self.destroy_subscription(self.truth_sub)    # one sample was all it needed
             self.truth_sub = None
