@@ -347,8 +347,8 @@ def test_realtime_diagnostics_parameters_enable_and_deactivate(pair_factory):
 def test_use_sim_time_follows_the_sims_clock_and_can_be_turned_off(pair_factory):
     """use_sim_time (the pair's lockstep driver has it): the driver's ROS clock is the sim's
     /clock, which the control loop polls (ros_io.PolledSimTime, no executor wake-up per
-    message): /diagnostics, on a 1 s timer of that clock, is stamped once per second of sim
-    time. Set false at run time, the clock is the system's again."""
+    message): /diagnostics, on a 1 s timer of that clock, is stamped about once per second of
+    sim time. Set false at run time, the clock is the system's again."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
     pair = pair_factory('free_motion', duration=3.5, topics=('state', 'diagnostics'))
@@ -361,8 +361,10 @@ def test_use_sim_time_follows_the_sims_clock_and_can_be_turned_off(pair_factory)
     assert pair.sim.wait(120) == 0, pair.logs()
     pr.sync()
     sim = stamps()
-    assert len(sim) >= 2 and all(0.5 < t <= 3.5 + 1e-9 for t in sim), sim
-    assert [round(b - a, 6) for a, b in zip(sim, sim[1:])] == [1.0] * (len(sim) - 1), sim
+    # the timer runs in the executor thread, a few sim steps after its sim second (the
+    # lockstep does not wait for it)
+    assert len(sim) >= 2 and all(0.9 < t <= 3.5 + 1e-9 for t in sim), sim
+    assert all(0.8 < b - a < 1.2 for a, b in zip(sim, sim[1:])), sim
     req = SetParameters.Request(parameters=[Parameter(
         name='use_sim_time', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
                                                   bool_value=False))])
