@@ -1,7 +1,7 @@
 # Identified by `identify` (mode-wise regression) from dsdm_a2_ballon_no2, dsdm_a2_compliant_no1,
 # dsdm_a2_compliant_no5, dsdm_a2_cstspd_shifts_no1, dsdm_a2_manual_no1, dsdm_a2_nullspace_no1,
 # dsdm_a2_position_no2, dsdm_a2_speed_no1, dsdm_a2_stiff_no1, dsdm_a2_stiff_no3,
-# dsdm_a2_stiff_no5, dsdm_a2_stiff_no6 on 2026-12-20.
+# dsdm_a2_stiff_no5, dsdm_a2_stiff_no6 on 2026-12-21.
 # Written: plant.r1, plant.m1_torque_constant, plant.m2_torque_constant, plant.m1_current_limit,
 # plant.m2_current_limit, plant.m1_stall_torque, plant.m2_stall_torque, plant.m1_no_load_speed,
 # plant.m2_no_load_speed, plant.brake_holding_torque, plant.brake_slip_torque,
@@ -37,9 +37,9 @@
       m2_no_load_speed: 5000.0         # [rad/s] set (--set) (base file: 530.0)
       # --- dry friction at the rotors, motor side (stick-slip; 0 = none, the seed table) ---
       m1_coulomb_friction: 0.02518        # [N*m] identified (base file: 0.0)
-      m2_coulomb_friction: 0.04902        # [N*m] identified (base file: 0.0)
+      m2_coulomb_friction: 0.02785        # [N*m] identified (base file: 0.0)
       m1_static_friction: 0.02518        # [N*m] identified (base file: 0.0)
-      m2_static_friction: 0.04902        # [N*m] identified (base file: 0.0)
+      m2_static_friction: 0.02785        # [N*m] identified (base file: 0.0)
       # --- drive electrics (sim plant): torque-speed line from V, kt, R instead of the stall /
       #     no-load keys when supply_voltage > 0; current limit |tau| <= kt*i_max when > 0 ---
       m1_supply_voltage: 0.0         # [V] M1 drive supply (0 = line from m1_stall_torque/no_load)

@@ -55,20 +55,26 @@ def params(tmp_path_factory) -> str:
     return str(path)
 
 
-def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
+def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=None):
     """(raw 15-column log, time of the first contact) of the sim itself under the prototype
     law; env: the scenario's environment (default: the stiff wall); f_push: the effort, or a
-    function of time giving it until the contact."""
+    function of time giving it until the contact; speed_loop (set-point [rad/s], kp, ki): f
+    from the authors' outer speed loop on the filtered output velocity instead, logged with
+    its set-point."""
     pp, dp, sp = V.load_params(params)
     kt1, kt2 = pp.m1_torque_constant, pp.m2_torque_constant
     env = env or {'type': 'fixed_obstacle', 'position': WALL, 'restitution': RESTITUTION}
     sc = Scenario(name='synthetic', environment=env)
-    st = {'locked': False, 'contact': math.nan}
+    st = {'locked': False, 'contact': math.nan, 'da': 0.0, 'integral': 0.0}
     plan = []                  # (f, k) the law used, per cycle
     rows = []
+    alpha = (1.0 / RATE) / (GAINS['filter_rc'] + 1.0 / RATE)
 
     def command(t):
         c = st['contact']
+        if speed_loop is not None:
+            target, kp, ki = speed_loop
+            return kp * (target - st['da']) + ki * st['integral'], MODE_HIGH_SPEED
         if not c == c:                                # HS until the impact
             return (f_push(t) if callable(f_push) else f_push), MODE_HIGH_SPEED
         if t < c + 0.005:
@@ -93,10 +99,13 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
     def on_cycle(t, c, o, core):
         st['locked'] = bool(c.law.brake)
         p = core.plant
+        if speed_loop is not None:
+            st['da'] += alpha * (p.w_o - st['da'])
+            st['integral'] += (speed_loop[0] - st['da']) / RATE
         if p.last_contact_time == p.last_contact_time and not st['contact'] == st['contact']:
             st['contact'] = p.last_contact_time
         a1, v1, a2, v2, _ = core.sample()
-        rows.append((t, a1, a2, v2, c.law.w1f, c.law.i1, c.law.i2, c.law.brake))
+        rows.append((t, a1, a2, v2, c.law.w1f, c.law.i1, c.law.i2, c.law.brake, st['da']))
 
     closed_loop.run(sc, seconds, schedule, pp=pp, dp=dp, sp=sp,
                     sim=dict(rate=RATE, velocity_filter_tau=0.0),
@@ -106,7 +115,7 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
                     on_cycle=on_cycle, rows=False)
     r = np.array(rows, dtype=float)
     n = len(r)
-    t, a1, a2, v2, w1f, i1, i2, brake = r.T
+    t, a1, a2, v2, w1f, i1, i2, brake, da_loop = r.T
     res = 2.0 * math.pi / 2000
     c1, c2 = np.round(a1 / res), np.round(a2 / res)
     w2f = first_order_filter(np.full(n, 1.0 / RATE), v2, GAINS['filter_rc'])
@@ -125,6 +134,9 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH):
     L[:, C['id1']] = 1000.0 * i1 / hl.CURRENT_SIGN_M1
     L[:, C['id2']] = 1000.0 * i2 / hl.CURRENT_SIGN_M2
     L[:, C['k_real']] = brake
+    if speed_loop is not None:
+        L[:, C['setpoint']] = speed_loop[0]
+        L[:, C['da']] = da_loop                       # what the loop saw
     L[:, C['w1_raw']] = np.diff(c1, prepend=c1[0]) / hl.MOTOR_SIGN_M1
     L[:, C['w2_raw']] = np.diff(c2, prepend=c2[0]) / hl.MOTOR_SIGN_M2
     return raw, st['contact']
@@ -409,6 +421,48 @@ def test_real_log_through_the_installed_program(params, tmp_path):
     assert 'law (from this run): kp' in r.stdout and 'rms over' in r.stdout
     assert len([ln for ln in r.stdout.splitlines() if re.match(r'\s+\d+\s+[0-9.]+ (up|down)',
                                                                  ln)]) == len(events)
+
+
+SPEED_LOOP = (1.0, 0.02, 0.2)     # the authors' outer loop: set-point [rad/s], kp, ki
+
+
+def test_the_outer_speed_loop_is_found_and_closed_on_the_sim(params, tmp_path):
+    """A run under the authors' outer speed loop: fit_speed_loop recovers its gains from the
+    log (a run without one has none); replayed on a plant with twice M1's viscous friction,
+    the loop closed on the sim holds the set-point as the hardware did, where the logged f
+    replayed as it is lets the output drift (the cstspd runs' case)."""
+    raw, _ = synthetic_run(params, env={'type': 'free'}, seconds=1.5, speed_loop=SPEED_LOOP)
+    path = tmp_path / 'syn_speed.npy'
+    np.save(path, raw)
+    pp, _, _ = V.load_params(params)
+    log = V.load_run(str(path), pp, '')
+    loop = V.fit_speed_loop(log)
+    assert loop.used and loop.r2 > 0.99, loop
+    np.testing.assert_allclose([loop.kp, loop.ki], SPEED_LOOP[1:], rtol=0.05)
+    text = Path(params).read_text()
+    b1 = V.load_params(params)[0].b1
+    heavier = tmp_path / 'heavier.yaml'
+    heavier.write_text(re.sub(r'^(\s+b1:)\s*[-0-9.e]+', rf'\g<1> {2.0 * b1 + 1e-4}', text,
+                              count=1, flags=re.M))
+    closed = V.run_validation(str(path), str(heavier), 'prototype')
+    assert closed['speed_loop']['used'] and closed['speed_loop']['kp'] > 0.0
+    drift = (lambda log: V.SpeedLoop(math.nan, math.nan, math.nan, 0, 'off'))
+    original, V.fit_speed_loop = V.fit_speed_loop, drift
+    try:
+        open_loop = V.run_validation(str(path), str(heavier), 'prototype')
+    finally:
+        V.fit_speed_loop = original
+    assert not open_loop['speed_loop']['used']
+    print(f"  output velocity rms: {closed['rms']['output_velocity']:.3f} rad/s with the loop "
+          f"closed, {open_loop['rms']['output_velocity']:.3f} with f as logged")
+    assert closed['rms']['output_velocity'] < 0.5 * open_loop['rms']['output_velocity'], (
+        closed['rms'], open_loop['rms'])
+
+
+def test_a_run_without_a_set_point_has_no_speed_loop(synthetic, params):
+    pp, _, _ = V.load_params(params)
+    loop = V.fit_speed_loop(V.load_run(synthetic[0], pp, ''))
+    assert not loop.used and 'f replayed as logged' in loop.note
 
 
 def test_one_closed_loop_and_no_rclpy():

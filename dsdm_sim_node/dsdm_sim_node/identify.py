@@ -20,7 +20,9 @@ the free plant: the fit uses a robust loss (soft L1, scale 3 ticks) and, after a
 leaves out the windows whose error exceeds 4x the median (printed, with the reason).
 
 Parameters (`FIT_KEYS`, or `--keys`): inertias i1, i2, io; viscous b1, b2, bo; dry friction
-(Coulomb) m1/m2_coulomb_friction and m2 static friction; the torque-speed lines (stall torque,
+(Coulomb) m1/m2_coulomb_friction and m2 static friction (stage 1: the median |tau2| at which
+M2 starts from rest along its torque, `m2_breakaway`; M2's Coulomb friction is taken down to
+it when the HF line's intercept is higher); the torque-speed lines (stall torque,
 no-load speed) of M1 and M2. All are fitted in log space (positive by construction); the
 uncertainty printed is one standard deviation from the Jacobian at the optimum (the windows
 taken as independent). Only kt / I matters to the motion: with efforts computed from currents
@@ -439,7 +441,9 @@ def mode_samples(rec: Record, r1: float = 23.0, r2: float = 474.0):
 
 def m2_breakaway(rec: Record) -> list:
     """[N*m] |tau2| where M2 starts from rest with the brake open (HS held, then a sync or a
-    nullspace motion): the first of 3 samples in a row with M2 counts after >= 50 ms without."""
+    nullspace motion): the first of 3 samples in a row with M2 counts after >= 50 ms without,
+    M2 moving the way its torque pushes (a start the other way, or under no torque, is M2
+    back-driven through the differential, at an impact: not its breakaway)."""
     d2 = np.r_[0.0, np.diff(rec.theta2)]
     moving = np.abs(d2) >= 0.5 * TICK
     out = []
@@ -449,9 +453,12 @@ def m2_breakaway(rec: Record) -> list:
         if not moving[i]:
             rest += dt
             continue
+        tau = float(rec.tau2[i - 1])
         if rest >= 0.05 and moving[i:i + 3].all() and not rec.brake[i] and \
-                np.isfinite(rec.tau2[i - 1]):
-            out.append(abs(float(rec.tau2[i - 1])))
+                math.isfinite(tau) and tau != 0.0 and \
+                math.copysign(1.0, tau) == math.copysign(1.0, rec.theta2[i + 2] -
+                                                         rec.theta2[i - 1]):
+            out.append(abs(tau))
         rest = 0.0
     return out
 
@@ -494,16 +501,25 @@ def regression(base_pp, recs: list[Record], say=lambda s: None) -> tuple[dict, d
         raise IdentifyError(f'the base file\'s output inertia io = {p.io:g} kg*m^2 is more '
                             f'than the measured HS / HF inertias allow ({fhs.inertia:.3g} at M1,'
                             f' {fhf.inertia:.3g} at M2): give a --base with a smaller io')
+    # M2's friction at low speed: the HF fit runs at w2 > 150 rad/s, and its Coulomb term is
+    # the intercept of that line; where the starts from rest measure a lower breakaway, M2
+    # slides at low speed on no more than that (the prototype's: 1.2 A against the line's
+    # 2.1 A), and the sim's synchronisations, which start M2 from rest, need it
     brk = [x for r in recs for x in m2_breakaway(r)]
-    vals['m2_static_friction'] = max(float(np.median(brk)) if brk else 0.0,
-                                     vals['m2_coulomb_friction'])
+    breakaway = float(np.median(brk)) if brk else math.nan
+    coulomb_line = vals['m2_coulomb_friction']
+    if breakaway < coulomb_line:
+        vals['m2_coulomb_friction'] = breakaway
+    vals['m2_static_friction'] = max(breakaway if brk else 0.0, vals['m2_coulomb_friction'])
     vals['m1_static_friction'] = max(p.m1_static_friction, vals['m1_coulomb_friction'])
     say(f'stage 1, HF (median of the records): J {fhf.inertia:.4g} kg*m^2, Coulomb '
         f'{fhf.coulomb:.4g} N*m, viscous {fhf.viscous:.4g} N*m*s/rad at M2')
     say(f'stage 1, HS with M2 held (median of the records): J {fhs.inertia:.4g} kg*m^2, '
         f'Coulomb {fhs.coulomb:.4g} N*m, viscous {fhs.viscous:.4g} N*m*s/rad at M1')
-    say(f'stage 1, M2 breakaway: {len(brk)} starts from rest, median '
-        f'{vals["m2_static_friction"]:.4g} N*m')
+    say(f'stage 1, M2 breakaway: {len(brk)} starts from rest along the torque, median '
+        f'{breakaway:.4g} N*m' + (
+            f' (below the HF line\'s Coulomb intercept {coulomb_line:.4g}: M2\'s Coulomb '
+            'friction set to it, its viscous term kept)' if breakaway < coulomb_line else ''))
     return vals, {'hf': dataclasses.asdict(fhf), 'hs': dataclasses.asdict(fhs),
                   'm2_breakaway_n': len(brk)}
 

@@ -70,6 +70,19 @@ negative integral gain is set to 0 (printed). Nothing comes from a table of know
 --controller dsdm uses the profile's driver.* gains; filter_rc is still fitted: the comparison
 filters the sim's velocities with it (below).
 
+Speed loop (either controller). In the speed experiments (cstspd_shifts, speed, nullspace) f
+came from the authors' outer speed loop on the logged output velocity da: f moves as
+kp (setpoint - da) + ki * integral dt, the same gains in all three (kp 0.020, ki 0.20-0.21,
+R2 >= 0.996, fit_speed_loop on the HS samples with a set-point, SPEED_LOOP_SETTLE_S after each
+k_real change left out: the loop rescales f there). Replayed as logged, such an f drives the
+sim open loop: a friction 10 % off lets the output drift (cstspd: 1.6 instead of 1.0 rad/s by
+the command, and the synchronisation then has 50 % more w1 to remove). So a run with such a
+loop (R2 >= SPEED_LOOP_MIN_R2) has it closed on the sim from each piece's start (f from the
+logged f there, the sim's output velocity through filter_rc) until the shift's brake command;
+then, and in HF, f as logged. Printed; a run without one (or another law: position loops,
+joystick) replays f as logged. nullspace_no1's HS law had a nullspace set-point w1_d the log
+does not hold: its M2 turns at 155 rad/s on the prototype and stands still in the replay.
+
 Drives (either controller). Under a saturated current command the prototype's motors stopped
 accelerating at speeds that differ between runs (M1 ~230 rad/s in the stiff, compliant and
 balloon runs, ~470 in manual_no1; M2 ~640 everywhere): a plant property of the run, taken from
@@ -390,6 +403,64 @@ def fit_law(log: hl.HardwareLog) -> LawFit:
             out[names[1]] = i
             notes[names[1]] = notes[names[0]]
     return LawFit(out['kp'], out['ki'], out['kp_hs'], out['ki_hs'], rc, notes)
+
+
+# ---- the outer speed loop ----------------------------------------------------------------------
+SPEED_LOOP_MIN_SAMPLES = 200  # HS samples with a speed set-point needed to fit the loop
+SPEED_LOOP_MIN_R2 = 0.98      # the PI must explain f's changes this well, or f is replayed as is
+SPEED_LOOP_SETTLE_S = 0.15    # [s] left out after each k_real change (the loop rescales f there)
+
+
+@dataclasses.dataclass
+class SpeedLoop:
+    """The run's outer speed loop (module doc, "Speed loop"): f moves as
+    kp (setpoint - da) + ki * integral of it dt. kp is nan when the run shows none."""
+    kp: float              # [f per rad/s]
+    ki: float              # [f per rad]
+    r2: float              # [-] of the fit (nan: no fit)
+    samples: int
+    note: str
+
+    @property
+    def used(self) -> bool:
+        return self.kp == self.kp
+
+
+def fit_speed_loop(log: hl.HardwareLog) -> SpeedLoop:
+    """Least squares of f's change over each stretch of HS in force with a set-point (from
+    SPEED_LOOP_SETTLE_S after its k_real change) on the speed error's change and integral."""
+    t = log.t
+    e = log.setpoint - log.output_velocity
+    dt = np.diff(t, prepend=t[0])
+    hs = (log.mode_real == MODE_HIGH_SPEED) & (log.setpoint != 0.0) & ~log.stall
+    last_change = np.maximum.accumulate(np.where(
+        np.concatenate([[True], np.diff(log.mode_real.astype(int)) != 0]), t, -np.inf))
+    mask = hs & (t - last_change >= SPEED_LOOP_SETTLE_S)
+    idx = np.flatnonzero(mask)
+    rows, ys = [], []
+    for run in np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1):
+        if len(run) < 20:
+            continue
+        integral = np.cumsum(e[run] * dt[run])
+        rows.append(np.c_[e[run] - e[run[0]], integral - integral[0]])
+        ys.append(log.effort[run] - log.effort[run[0]])
+    n = int(sum(len(y) for y in ys))
+    none = SpeedLoop(math.nan, math.nan, math.nan, n, '')
+    if n < SPEED_LOOP_MIN_SAMPLES:
+        none.note = (f'none ({n} HS samples with a set-point): f replayed as logged')
+        return none
+    x, y = np.vstack(rows), np.concatenate(ys)
+    (kp, ki), *_ = np.linalg.lstsq(x, y, rcond=None)
+    spread = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((y - x @ np.array([kp, ki])) ** 2)) / spread if spread > 0 else 0.0
+    if not (r2 >= SPEED_LOOP_MIN_R2 and kp > 0.0 and ki >= 0.0):
+        none.r2 = r2
+        none.note = (f'none (a PI of the speed error explains f to R2 {r2:.3f}, kp {kp:.3g}, '
+                     f'ki {ki:.3g}: not a speed loop): f replayed as logged')
+        return none
+    return SpeedLoop(float(kp), float(ki), r2, n,
+                     f'fitted ({n} HS samples, R2 {r2:.4f}): closed on the sim in HS and '
+                     'while synchronising')
 
 
 # ---- the drives' top speeds ------------------------------------------------------------------
@@ -833,7 +904,8 @@ def command_torques(log: hl.HardwareLog, pp) -> tuple[np.ndarray, np.ndarray]:
 
 
 def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rate: float,
-             drv: dict) -> SimTrace:
+             drv: dict, speed_loop: SpeedLoop | None = None,
+             filter_rc: float = 0.0) -> SimTrace:
     t_log = log.t
     n = len(t_log)
     start, end = seg.start, seg.end
@@ -842,10 +914,21 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     # a row's command takes effect half a median sample period after it (module doc)
     eff = t_log + 0.5 * float(np.median(np.diff(t_log)))
     tau_hs, tau_hf = command_torques(log, pp)
+    kt1, kt2 = _kt(pp)
     mode = log.mode_command
     sync_scale = pp.r1 / pp.r2
     proto = controller == SHIFT_LAW_PROTOTYPE
-    state = {'locked': bool(log.mode_real[start] == MODE_HIGH_FORCE), 'k': max(start - 1, 0)}
+    k0 = max(start - 1, 0)
+    state = {'locked': bool(log.mode_real[start] == MODE_HIGH_FORCE), 'k': k0}
+    # the outer speed loop, closed on the sim from the piece's start until it locks in HF
+    # (module doc, "Speed loop"): f = f0 + kp (e - e0) + ki * integral of e, e = set-point -
+    # the sim's output velocity through the drives' filter
+    outer = (speed_loop is not None and speed_loop.used and not state['locked'] and
+             log.setpoint[k0] != 0.0)
+    if outer:
+        loop_e0 = float(log.setpoint[k0] - log.output_velocity[k0])
+        loop = {'da': float(log.output_velocity[k0]), 'integral': 0.0}
+        loop_alpha = (1.0 / rate) / (filter_rc + 1.0 / rate) if filter_rc > 0.0 else 1.0
 
     def schedule(t_sim):
         # the row in force at log time tl: the last one whose command took effect by then
@@ -855,11 +938,19 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
             k += 1
         state['k'] = k
         m = int(mode[k])
+        if outer and state['outer']:
+            f = float(log.effort[k0] + speed_loop.kp * (log.setpoint[k] - loop['da'] - loop_e0)
+                      + speed_loop.ki * loop['integral'])
+            t_hs = kt1 * hl.G1_MA_PER_F * f / 1000.0
+            t_hf = kt2 * hl.G2_MA_PER_F * f / 1000.0
+        else:
+            t_hs, t_hf = float(tau_hs[k]), float(tau_hf[k])
         if m == MODE_HIGH_SPEED:
-            return float(tau_hs[k]), m, math.nan
+            return t_hs, m, math.nan
         if proto and not state['locked']:
-            return float(tau_hs[k]) * sync_scale, m, math.nan
-        return float(tau_hf[k]), m, math.nan
+            return t_hs * sync_scale, m, math.nan
+        return t_hf, m, math.nan
+    state['outer'] = outer
 
     ts, w1, w2, wo, q1, q2, req, eng = [], [], [], [], [], [], [], []
     faults = [0, '']
@@ -873,6 +964,12 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
                 # the law's filter state is measured too: the logged w1 is its output
                 c.law.w1f = w1f0
             state['locked'] = bool(c.law.brake)
+        if state['outer']:
+            if o.brake_requested and mode[state['k']] == MODE_HIGH_FORCE:
+                state['outer'] = False          # shifted: the logged f from here on
+            else:
+                loop['da'] += loop_alpha * (p.w_o - loop['da'])
+                loop['integral'] += (log.setpoint[state['k']] - loop['da']) / rate
         ts.append(t0 + t_sim)
         w1.append(p.w1)
         w2.append(p.w2)
@@ -1022,6 +1119,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     events = hl.shift_events(log)
     med_gap = float(np.median(np.diff(log.t)))
     law = fit_law(log)
+    speed_loop = fit_speed_loop(log)
     proto = controller == SHIFT_LAW_PROTOTYPE
     rate = float(round(sample_rate(log))) if proto else float(sp.rate)
     drv = dict(shift_law=controller)
@@ -1049,6 +1147,9 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     else:
         say(f'  law: the profile\'s driver.* (dsdm); logged velocity filter for the comparison: '
             f'filter_rc {law.filter_rc:.4g} s [{law.notes["filter_rc"]}]')
+    say('  outer speed loop (from this run): ' + (
+        f'kp {speed_loop.kp:.4g}, ki {speed_loop.ki:.4g} [{speed_loop.note}]'
+        if speed_loop.used else speed_loop.note))
     drives = fit_drive_speeds(log, pp)
     say('  drives (from this run): ' + '; '.join(f'{m.upper()} {drives.notes[m]}'
                                                 for m in ('m1', 'm2')))
@@ -1068,7 +1169,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
                                              if lead is not None else ' (whole run)'))
     traces = []
     for q, s in enumerate(segs):
-        tr = simulate(log, s, controller, pp, dp, sp, rate, drv)
+        tr = simulate(log, s, controller, pp, dp, sp, rate, drv, speed_loop, law.filter_rc)
         traces.append(tr)
         extra = f'; {tr.clamped} commands clamped' if tr.clamped else ''
         extra += f'; controller fault: {tr.fault_text}' if tr.faults else ''
@@ -1087,6 +1188,9 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
         'law_notes': law.notes, 'law_used': proto,
+        'speed_loop': {'kp': _num(speed_loop.kp, 6), 'ki': _num(speed_loop.ki, 6),
+                       'r2': _num(speed_loop.r2, 4), 'samples': speed_loop.samples,
+                       'used': speed_loop.used, 'note': speed_loop.note},
         'drives': {'m1_plateau': _num(drives.m1_plateau, 1),
                    'm2_plateau': _num(drives.m2_plateau, 1),
                    'overrides': drives.overrides, 'notes': drives.notes},
