@@ -67,6 +67,13 @@ from .sim_core import SimCore
 
 SECTIONS = SP.SECTIONS
 WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before sample 0
+# [s wall] at exit, until every reliable reader has acknowledged the last samples: after a run
+# that ended by itself the bag's completeness is the point, and a recorder that lost samples
+# (its shared-memory port full under load) is repaired only at the writer's next heartbeats,
+# seconds apart (seen: the last 31 truth samples of four lockstep pairs not back in 5 s);
+# after Ctrl-C / SIGTERM the user is waiting
+FLUSH_END_OF_RUN_S = 20.0
+FLUSH_S = 5.0
 
 USAGE = """\
 usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--wait-for-effort]
@@ -406,7 +413,7 @@ class SimNode(Node):
         if not self.actuators:
             self.joints[0].on_params(values)
 
-    def flush_publishers(self, timeout_s: float = 5.0) -> None:
+    def flush_publishers(self, timeout_s: float = FLUSH_S) -> None:
         """Before exiting: wait (bounded) until every reliable reader (a recorder that lags
         the lockstep) has acknowledged what was published; a process that exits takes its
         unacknowledged samples with it."""
@@ -646,6 +653,7 @@ def main(argv=None):
                 ex.spin_once(timeout_sec=0.05)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        finished = not node.stop.is_set()   # the run's end (--max-steps, --duration), no signal
         node.request_stop()
         th.join(5.0)
         say = (node.get_logger().info if node.context.ok() else
@@ -657,7 +665,7 @@ def main(argv=None):
         if node.error is not None:
             print(f'dsdm_sim_node: error: the sim loop failed: {node.error!r}', file=sys.stderr)
             rc = 1
-        node.flush_publishers()
+        node.flush_publishers(FLUSH_END_OF_RUN_S if finished else FLUSH_S)
         ex.remove_node(node)
     finally:
         if node is not None:
