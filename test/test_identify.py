@@ -126,6 +126,30 @@ def test_stage_one_regression_recovers_the_mode_dynamics(tmp_path):
     np.testing.assert_allclose(vals['b2'], REG['b2'], rtol=0.1)
 
 
+def test_m2_breaks_away_along_its_torque_and_a_lower_breakaway_sets_its_coulomb(tmp_path,
+                                                                             monkeypatch):
+    """m2_breakaway counts only starts in the direction of M2's torque (one the other way is
+    M2 back-driven); a breakaway below the HF line's Coulomb intercept (the prototype's case)
+    becomes M2's Coulomb and static friction, the line's viscous term kept."""
+    n = 200
+    t = np.arange(n) * 0.002
+    theta2 = np.where(t < 0.2, 0.0, (t - 0.2) * 40.0)        # at rest, then turning forward
+    for tau, counted in ((0.03, [0.03]), (-0.03, []), (0.0, [])):
+        rec = I.Record('r', t, np.zeros(n), theta2, np.zeros(n), np.zeros(n),
+                       np.zeros(n, bool), np.zeros(n), np.full(n, tau), np.zeros(n, bool),
+                       np.ones(n, bool))
+        np.testing.assert_allclose(I.m2_breakaway(rec), counted, err_msg=str(tau))
+    pp = PP0.replace(**REG)
+    recs = [I.read_record(_write_mode_bag(str(tmp_path / 'hs'), pp, False)),
+            I.read_record(_write_mode_bag(str(tmp_path / 'hf'), pp, True))]
+    base = PP0.replace(io=REG['io'], bo=pp.bo)
+    line, _ = I.regression(base, recs)
+    monkeypatch.setattr(I, 'm2_breakaway', lambda rec: [0.02, 0.021, 0.019])
+    low, _ = I.regression(base, recs)
+    assert low['m2_coulomb_friction'] == low['m2_static_friction'] == 0.02
+    assert low['b2'] == line['b2'] and line['m2_coulomb_friction'] > 0.035
+
+
 def test_the_profile_keeps_the_comments_and_loads(tmp_path):
     out = str(tmp_path / 'fit.yaml')
     I.write_profile(default_parameter_file(), {'plant.i1': 1.5e-6, 'sim.velocity_filter_tau':

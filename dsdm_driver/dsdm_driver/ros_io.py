@@ -41,12 +41,12 @@ class PolledSimTime:
     rclpy's TimeSource subscribes to /clock in the node's default callback group, so that with
     use_sim_time the executor wakes, rebuilds its wait set and runs the callback for every
     /clock message: at the lockstep sim's 1 kHz that thread alone took more CPU than the
-    control loop and held the GIL from it (the pair ran at 690 instead of 1900 steps/s). Here
+    control loop and held the GIL from it (the pair ran at 686 steps/s; 2108 with this). Here
     that subscription goes into a PolledCallbackGroup instead, and whoever owns the time polls
     it: `poll_sim_time()` takes what is queued and hands the newest message to the
     TimeSource's callback (the ROS clock then reads it, as with rclpy's own subscription). The
-    control loop polls every cycle; the node's spin loop polls while no loop runs. A lock keeps
-    two pollers from applying messages out of order."""
+    control loop polls every cycle, the node's spin loop after each spin (the only poller while
+    no loop runs); a lock keeps the two from applying messages out of order."""
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, *,
                             callback_group=None, **kwargs):

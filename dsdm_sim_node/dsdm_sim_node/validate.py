@@ -80,7 +80,7 @@ the command, and the synchronisation then has 50 % more w1 to remove). So a run 
 loop (R2 >= SPEED_LOOP_MIN_R2) has it closed on the sim from each piece's start (f from the
 logged f there, the sim's output velocity through filter_rc) until the shift's brake command;
 then, and in HF, f as logged. Printed; a run without one (or another law: position loops,
-joystick) replays f as logged. nullspace_no1's HS law had a nullspace set-point w1_d the log
+joystick), and a bag (our topics carry no set-point), replays f as logged. nullspace_no1's HS law had a nullspace set-point w1_d the log
 does not hold: its M2 turns at 155 rad/s on the prototype and stands still in the replay.
 
 Drives (either controller). Under a saturated current command the prototype's motors stopped
@@ -920,7 +920,8 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     proto = controller == SHIFT_LAW_PROTOTYPE
     k0 = max(start - 1, 0)
     state = {'locked': bool(log.mode_real[start] == MODE_HIGH_FORCE), 'k': k0}
-    # the outer speed loop, closed on the sim from the piece's start until it locks in HF
+    # the outer speed loop, closed on the sim from the piece's start until the shift's brake
+    # command
     # (module doc, "Speed loop"): f = f0 + kp (e - e0) + ki * integral of e, e = set-point -
     # the sim's output velocity through the drives' filter
     outer = (speed_loop is not None and speed_loop.used and not state['locked'] and
