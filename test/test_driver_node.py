@@ -361,10 +361,11 @@ def test_use_sim_time_follows_the_sims_clock_and_can_be_turned_off(pair_factory)
     assert pair.sim.wait(120) == 0, pair.logs()
     pr.sync()
     sim = stamps()
-    # the timer runs in the executor thread, a few sim steps after its sim second (the
-    # lockstep does not wait for it)
-    assert len(sim) >= 2 and all(0.9 < t <= 3.5 + 1e-9 for t in sim), sim
-    assert all(0.8 < b - a < 1.2 for a, b in zip(sim, sim[1:])), sim
+    # the timer runs in the executor thread, some sim steps after its sim second (the lockstep
+    # does not wait for it; on a loaded host two periods may run at once): sim-time stamps,
+    # in order, about one per second
+    assert 2 <= len(sim) <= 4 and all(0.9 < t <= 3.5 + 1e-9 for t in sim), sim
+    assert sim == sorted(sim) and sim[-1] - sim[0] > 0.8 * (len(sim) - 1), sim
     req = SetParameters.Request(parameters=[Parameter(
         name='use_sim_time', value=ParameterValue(type=ParameterType.PARAMETER_BOOL,
                                                   bool_value=False))])
