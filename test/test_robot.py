@@ -106,7 +106,9 @@ class _Plugin:
                   for i, n in enumerate(msg.name)}
             self.states.append((t, st))
             cmd = self.commands(t)
-            if self.threshold >= 0.0:
+            # the plugin's first write() runs before its read() has any message: its state
+            # interfaces are still NaN, the sum is NaN, and the command goes out
+            if self.threshold >= 0.0 and len(self.states) > 1:
                 # write(): the summed |state - command| over the command interfaces
                 diff = 0.0
                 for key, value in cmd.items():
