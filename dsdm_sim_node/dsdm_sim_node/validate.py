@@ -896,11 +896,16 @@ def initial_state(log: hl.HardwareLog, i: int, pp) -> dict:
             'm1_position': float(log.m1_position[i]), 'brake_engaged': locked}
 
 
-def command_torques(log: hl.HardwareLog, pp) -> tuple[np.ndarray, np.ndarray]:
-    """(M1 torque in HS, M2 torque in HF) [N*m] the effort f stands for (module doc)."""
+def effort_torques(f, pp):
+    """(M1 torque in HS, M2 torque in HF) [N*m] the effort f (a value or an array) stands for
+    (module doc)."""
     kt1, kt2 = _kt(pp)
-    return (kt1 * hl.G1_MA_PER_F * log.effort / 1000.0,
-            kt2 * hl.G2_MA_PER_F * log.effort / 1000.0)
+    return kt1 * hl.G1_MA_PER_F * f / 1000.0, kt2 * hl.G2_MA_PER_F * f / 1000.0
+
+
+def command_torques(log: hl.HardwareLog, pp) -> tuple[np.ndarray, np.ndarray]:
+    """effort_torques of every logged f."""
+    return effort_torques(log.effort, pp)
 
 
 def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rate: float,
@@ -914,7 +919,6 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     # a row's command takes effect half a median sample period after it (module doc)
     eff = t_log + 0.5 * float(np.median(np.diff(t_log)))
     tau_hs, tau_hf = command_torques(log, pp)
-    kt1, kt2 = _kt(pp)
     mode = log.mode_command
     sync_scale = pp.r1 / pp.r2
     proto = controller == SHIFT_LAW_PROTOTYPE
@@ -942,8 +946,7 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
         if outer and state['outer']:
             f = float(log.effort[k0] + speed_loop.kp * (log.setpoint[k] - loop['da'] - loop_e0)
                       + speed_loop.ki * loop['integral'])
-            t_hs = kt1 * hl.G1_MA_PER_F * f / 1000.0
-            t_hf = kt2 * hl.G2_MA_PER_F * f / 1000.0
+            t_hs, t_hf = effort_torques(f, pp)
         else:
             t_hs, t_hf = float(tau_hs[k]), float(tau_hf[k])
         if m == MODE_HIGH_SPEED:
