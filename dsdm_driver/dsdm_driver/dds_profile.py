@@ -1,0 +1,53 @@
+"""The DSDM processes' Fast DDS profile (config/fastdds_profile.xml), applied before rclpy.init
+when the user has chosen none (no ROS imports).
+
+Fast DDS reads its XML profiles once, when the process creates its first participant, from the
+file named by FASTRTPS_DEFAULT_PROFILES_FILE (FASTDDS_DEFAULT_PROFILES_FILE in later releases)
+or else from DEFAULT_FASTRTPS_PROFILES.xml in the working directory. A user who set either (or
+keeps such a file there), or who runs another RMW, is left alone. What the profile changes and
+why: the file's own comment (writers' heartbeat 100 ms instead of 3 s).
+"""
+from __future__ import annotations
+
+import os
+
+__all__ = ['PROFILE_FILE_NAME', 'profile_path', 'apply_default_profile', 'ENV_VARS']
+
+PROFILE_FILE_NAME = 'fastdds_profile.xml'
+ENV_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+_CWD_FILE = 'DEFAULT_FASTRTPS_PROFILES.xml'
+
+
+def profile_path() -> str | None:
+    """The installed profile (share/dsdm_driver/config), or the source tree's; None if neither
+    exists."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        path = os.path.join(get_package_share_directory('dsdm_driver'), 'config',
+                            PROFILE_FILE_NAME)
+        if os.path.isfile(path):
+            return path
+    except Exception:  # noqa: BLE001 - not installed / no ament index: the source tree
+        pass
+    here = os.path.dirname(os.path.abspath(__file__))
+    path = os.path.normpath(os.path.join(here, '..', '..', 'config', PROFILE_FILE_NAME))
+    return path if os.path.isfile(path) else None
+
+
+def apply_default_profile(environ=None, cwd: str | None = None, path: str | None = None):
+    """Name the DSDM profile in FASTRTPS_DEFAULT_PROFILES_FILE of `environ` (os.environ:
+    this process and the ones it starts) unless the user chose a profile or another RMW.
+    Returns the path applied, or None (left alone). Call before rclpy.init."""
+    env = os.environ if environ is None else environ
+    rmw = env.get('RMW_IMPLEMENTATION', '')
+    if rmw and not rmw.startswith('rmw_fastrtps'):
+        return None
+    if any(env.get(k) for k in ENV_VARS):
+        return None
+    if os.path.isfile(os.path.join(os.getcwd() if cwd is None else cwd, _CWD_FILE)):
+        return None
+    path = profile_path() if path is None else path
+    if path is None:
+        return None
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    return path
