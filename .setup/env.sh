@@ -22,13 +22,6 @@ export LD_LIBRARY_PATH="$_dsdm_ld${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 export _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export RMW_IMPLEMENTATION=${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}
-# Fast DDS: the DSDM profile (writers' heartbeat 100 ms, config/fastdds_profile.xml) for every
-# process of a make target, the tests' own too; the nodes apply it themselves when started
-# without this file (dsdm_driver/dds_profile.py). A profile the user chose is kept.
-if [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] && [ -z "${FASTDDS_DEFAULT_PROFILES_FILE:-}" ] && \
-   [ "${RMW_IMPLEMENTATION#rmw_fastrtps}" != "$RMW_IMPLEMENTATION" ]; then
-  export FASTRTPS_DEFAULT_PROFILES_FILE="$_dsdm_top/config/fastdds_profile.xml"
-fi
 export PYTHONUNBUFFERED=1
 export MPLBACKEND=Agg
 unset _dsdm_top _dsdm_venv _dsdm_ld _d _dsdm_u

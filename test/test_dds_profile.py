@@ -1,6 +1,7 @@
-"""The DSDM Fast DDS profile (config/fastdds_profile.xml, dsdm_driver/dds_profile.py): unit
-tier, no rclpy. Applied only when the user chose no profile and runs Fast DDS; the file is what
-the README says (reliable writers' heartbeat every 100 ms, the rest Fast DDS's defaults)."""
+"""The lockstep Fast DDS profile (config/fastdds_profile.xml, dsdm_driver/dds_profile.py): unit
+tier, no rclpy. Applied only when the user chose no profile and runs Fast DDS, by `experiment` to
+lockstep runs only; the file is what the README says (reliable writers' heartbeat every 100 ms,
+the rest Fast DDS's defaults)."""
 import os
 import xml.etree.ElementTree as ET
 
@@ -55,3 +56,19 @@ def test_the_installed_profile_sets_only_the_writers_heartbeat_to_100_ms():
     period = int(hb.find(f'{NS}sec').text) + int(hb.find(f'{NS}nanosec').text) * 1e-9
     assert period == pytest.approx(0.1)
 
+
+
+def test_experiment_gives_it_to_lockstep_runs_only(monkeypatch):
+    from dsdm_sim_node.experiment import child_environment
+    for k in D.ENV_VARS:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.delenv('RMW_IMPLEMENTATION', raising=False)
+    lock, rt = child_environment(False), child_environment(True)
+    assert lock['FASTRTPS_DEFAULT_PROFILES_FILE'] == D.profile_path()
+    assert not any(k in rt for k in D.ENV_VARS)
+    assert lock['ROS_AUTOMATIC_DISCOVERY_RANGE'] == rt['ROS_AUTOMATIC_DISCOVERY_RANGE'] == \
+        'LOCALHOST'
+    monkeypatch.setenv('FASTDDS_DEFAULT_PROFILES_FILE', '/home/user/mine.xml')
+    lock = child_environment(False)
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in lock
+    assert lock['FASTDDS_DEFAULT_PROFILES_FILE'] == '/home/user/mine.xml'

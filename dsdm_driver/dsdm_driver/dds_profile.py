@@ -1,5 +1,6 @@
-"""The DSDM processes' Fast DDS profile (config/fastdds_profile.xml), applied before rclpy.init
-when the user has chosen none (no ROS imports).
+"""The Fast DDS profile of lockstep runs (config/fastdds_profile.xml): named in the environment
+of a lockstep experiment's processes and of the test suite's, when the user has chosen none (no
+ROS imports).
 
 Fast DDS reads its XML profiles once, when the process creates its first participant, from the
 file named by FASTRTPS_DEFAULT_PROFILES_FILE (FASTDDS_DEFAULT_PROFILES_FILE in later releases)
@@ -35,9 +36,9 @@ def profile_path() -> str | None:
 
 
 def apply_default_profile(environ=None, cwd: str | None = None, path: str | None = None):
-    """Name the DSDM profile in FASTRTPS_DEFAULT_PROFILES_FILE of `environ` (os.environ:
-    this process and the ones it starts) unless the user chose a profile or another RMW.
-    Returns the path applied, or None (left alone). Call before rclpy.init."""
+    """Name the DSDM profile in FASTRTPS_DEFAULT_PROFILES_FILE of `environ` (a child's
+    environment; os.environ: this process, before its rclpy.init, and the ones it starts) unless
+    the user chose a profile or another RMW. Returns the path applied, or None (left alone)."""
     env = os.environ if environ is None else environ
     rmw = env.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):

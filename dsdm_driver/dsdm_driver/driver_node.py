@@ -58,7 +58,6 @@ from std_srvs.srv import SetBool, Trigger
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, Command, State
 
 from . import params as prm
-from .dds_profile import apply_default_profile
 from .control_loop import ControlLoop
 from .controller import ShiftController
 from .diagnostics import diagnostic_status, loop_window
@@ -535,7 +534,6 @@ def main(argv=None):
     _parser().parse_args(user_args)
     # SIGINT / SIGTERM end the spin in this thread while the context is still up, so that the
     # fail-safe effort (zero torque, brake engaged) is published before the node goes away
-    apply_default_profile()     # Fast DDS: writers' heartbeat 100 ms (dds_profile.py)
     rclpy.init(args=argv, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)

@@ -30,7 +30,6 @@ from rclpy.node import Node
 from rclpy.time import Time
 
 from dsdm_driver.conversions import stamp_to_seconds
-from dsdm_driver.dds_profile import apply_default_profile
 from dsdm_driver.qos import COMMAND_QOS, TRUTH_QOS
 from dsdm_driver.ros_io import PolledSimTime
 from dsdm_msgs.msg import Command, SimTruth
@@ -234,7 +233,6 @@ def main(argv=None):
     except ScheduleError as e:
         print(f'commander: {e}', file=sys.stderr)
         return 2
-    apply_default_profile()     # Fast DDS: writers' heartbeat 100 ms (dds_profile.py)
     rclpy.init(args=argv)
     node = CommanderNode(schedule, args.lead, args.resend_period, args.duration,
                          max(1, args.wait_subscribers), args.settle, args.start_on_truth)

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from dsdm_driver.bag.analysis import json_ready
+from dsdm_driver.dds_profile import apply_default_profile
 from dsdm_driver.params import ParameterError
 
 from . import processes
@@ -145,6 +146,18 @@ def _wait_alive(group: _Group, procs, predicate, timeout: float, what: str):
     raise ExperimentError(f'timed out after {timeout:.0f} s waiting for {what}')
 
 
+def child_environment(realtime: bool) -> dict:
+    """The environment of a run's processes: this one's, on loopback unless set otherwise;
+    lockstep: with the lockstep Fast DDS profile (writers' heartbeat 100 ms, so that the sim's
+    and the driver's exit flush end at once, not up to 3 s later; README, "DDS tuning") unless
+    the user chose one. Realtime runs keep Fast DDS's defaults."""
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if not realtime:
+        apply_default_profile(env)
+    return env
+
+
 def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
                    driver_overrides: dict | None = None, namespace: str | None = None,
                    report: bool = True, progress=print,
@@ -178,9 +191,7 @@ def run_experiment(scenario_name: str, out_dir: str, realtime: bool = False,
         yaml.safe_dump(schedule, f)
     ns = namespace or f'/exp_{scenario.name}_{os.getpid()}'
     topics = [f'{ns}/{t}' for t in RECORDED]
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    group = _Group(os.path.join(out_dir, 'logs'), env)
+    group = _Group(os.path.join(out_dir, 'logs'), child_environment(realtime))
     ros_ns = ['--ros-args', '-r', f'__ns:={ns}']
 
     def param(k, v):

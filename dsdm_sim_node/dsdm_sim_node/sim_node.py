@@ -49,7 +49,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from dsdm_driver import params as P
-from dsdm_driver.dds_profile import apply_default_profile
 from dsdm_driver import ros_params
 from dsdm_driver.qos import CLOCK_QOS, HW_QOS, TRUTH_QOS, writer_qos
 from dsdm_driver.ros_io import PolledCallbackGroup, flush_publishers, take
@@ -634,7 +633,6 @@ def main(argv=None):
             print(f'node: error: --wait-for {w!r}: expected TOPIC=N', file=sys.stderr)
             return 2
         wants.append((topic, int(n)))
-    apply_default_profile()     # Fast DDS: writers' heartbeat 100 ms (dds_profile.py)
     rclpy.init(args=argv)
     node = None
     rc = 0

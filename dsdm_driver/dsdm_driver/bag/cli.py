@@ -9,8 +9,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..dds_profile import apply_default_profile
-
 EXIT_OK = 0
 EXIT_ERROR = 1
 EXIT_USAGE = 2
@@ -108,7 +106,6 @@ def init_ros(argv) -> dict:
 
     def on_signal(signum, _frame):
         stop['why'] = signal.Signals(signum).name
-    apply_default_profile()     # Fast DDS: writers' heartbeat 100 ms (dds_profile.py)
     rclpy.init(args=ros_args(argv), signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
