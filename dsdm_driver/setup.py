@@ -13,7 +13,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The parameter set lives once, in the repository's top-level config/ (symlinked here).
         ('share/' + package_name + '/config', sorted(glob.glob('config/*.yaml'))),
-        # the Fast DDS profile every DSDM process applies when the user has none (dds_profile)
+        # the Fast DDS profile of lockstep runs (dds_profile.py; README, "DDS tuning")
         ('share/' + package_name + '/config', ['config/fastdds_profile.xml']),
         # the ros2_control example (README, "ros2_control"): URDF/xacro and controllers
         ('share/' + package_name + '/config/ros2_control',

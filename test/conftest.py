@@ -24,13 +24,13 @@ sys.path.insert(0, os.path.join(REPO, 'test'))
 from tools.processes import executable as _executable  # noqa: E402
 from tools.processes import python_module, reap as _reap, start as _start  # noqa: E402,F401
 from tools.waiting import wait_for  # noqa: E402,F401
-from dsdm_driver.dds_profile import apply_default_profile  # noqa: E402
+from dsdm_driver.dds_profile import apply_lockstep_profile  # noqa: E402
 
 # Every process of the test run (this one and the nodes it starts) gets the DSDM Fast DDS profile
 # unless the user chose one: a writer's wait for its readers' acknowledgements (each lockstep
 # sim and driver at exit) ends at the next heartbeat, 0.1 s instead of up to 3 s (README, "DDS
 # tuning"). Set before any rclpy.init of this process.
-apply_default_profile()
+apply_lockstep_profile()
 
 _STARTED: list[subprocess.Popen] = []
 _ns_counter = itertools.count()

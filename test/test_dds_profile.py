@@ -14,11 +14,11 @@ NS = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
 
 def test_applied_when_the_user_chose_nothing(tmp_path):
     env = {}
-    got = D.apply_default_profile(env, cwd=str(tmp_path))
+    got = D.apply_lockstep_profile(env, cwd=str(tmp_path))
     assert got is not None and env == {'FASTRTPS_DEFAULT_PROFILES_FILE': got}
     assert os.path.isfile(got) and os.path.basename(got) == D.PROFILE_FILE_NAME
     env = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
-    assert D.apply_default_profile(env, cwd=str(tmp_path)) == got
+    assert D.apply_lockstep_profile(env, cwd=str(tmp_path)) == got
     assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == got
 
 
@@ -30,14 +30,14 @@ def test_applied_when_the_user_chose_nothing(tmp_path):
 ])
 def test_a_profile_or_rmw_the_user_chose_is_left_alone(tmp_path, env):
     before = dict(env)
-    assert D.apply_default_profile(env, cwd=str(tmp_path)) is None
+    assert D.apply_lockstep_profile(env, cwd=str(tmp_path)) is None
     assert env == before
 
 
 def test_a_profile_file_in_the_working_directory_is_left_alone(tmp_path):
     (tmp_path / 'DEFAULT_FASTRTPS_PROFILES.xml').write_text('<profiles/>')
     env = {}
-    assert D.apply_default_profile(env, cwd=str(tmp_path)) is None
+    assert D.apply_lockstep_profile(env, cwd=str(tmp_path)) is None
     assert env == {}
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 
-__all__ = ['PROFILE_FILE_NAME', 'profile_path', 'apply_default_profile', 'ENV_VARS']
+__all__ = ['PROFILE_FILE_NAME', 'profile_path', 'apply_lockstep_profile', 'ENV_VARS']
 
 PROFILE_FILE_NAME = 'fastdds_profile.xml'
 ENV_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
@@ -35,7 +35,7 @@ def profile_path() -> str | None:
     return path if os.path.isfile(path) else None
 
 
-def apply_default_profile(environ=None, cwd: str | None = None, path: str | None = None):
+def apply_lockstep_profile(environ=None, cwd: str | None = None, path: str | None = None):
     """Name the DSDM profile in FASTRTPS_DEFAULT_PROFILES_FILE of `environ` (a child's
     environment; os.environ: this process, before its rclpy.init, and the ones it starts) unless
     the user chose a profile or another RMW. Returns the path applied, or None (left alone)."""

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from dsdm_driver.bag.analysis import json_ready
-from dsdm_driver.dds_profile import apply_default_profile
+from dsdm_driver.dds_profile import apply_lockstep_profile
 from dsdm_driver.params import ParameterError
 
 from . import processes
@@ -154,7 +154,7 @@ def child_environment(realtime: bool) -> dict:
     env = dict(os.environ)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if not realtime:
-        apply_default_profile(env)
+        apply_lockstep_profile(env)
     return env
 
 
