@@ -17,8 +17,9 @@ this machine):
              control loop would show here, not as a late reaction of the watchdog)
   recovery   a new sim started: its first feedback seen, then ~/clear_fault (attempts needed;
              1 = accepted at once)
-  spurious   faults in the second before a kill (a stall of the host longer than
-             feedback_timeout: such runs are not measured, only counted)
+  spurious   faults in the second before a kill, or a fail-safe sent before the kill itself
+             (a stall of the host longer than feedback_timeout: such runs are not measured,
+             only counted)
 
 The baseline is the same figure's floor, feedback_timeout itself. Prints one line per kill and a
 summary; `run_watchdog()` returns the figures as a dict (`make bench` calls it).
@@ -224,6 +225,7 @@ def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir:
                 sim = None
                 continue
             n_eff, n_st = len(probe.snapshot()[1]), len(probe.snapshot()[2])
+            t_before_kill = time.time()
             P.kill(sim)
             sim.wait(5)
             t_kill = time.time()
@@ -239,6 +241,15 @@ def run_watchdog(kills: int = 10, feedback_timeout: float | None = None, logdir:
                 raise RuntimeError('FAULT without a fail-safe effort (5 s)')
             fb, eff, st = probe.snapshot()     # the sim is dead: no newer feedback comes
             failsafe = failsafe_effort()
+            if failsafe[0] < t_before_kill:
+                # the driver faulted before the kill (the sim went silent longer than
+                # feedback_timeout just after the check above): not a reaction to the kill
+                spurious += 1
+                if verbose:
+                    print(f'[watchdog] kill {i + 1}/{kills}: not measured, the driver faulted '
+                          f'{1e3 * (t_before_kill - failsafe[0]):.0f} ms before it (a stall '
+                          'longer than feedback_timeout)', flush=True)
+                continue
             # the last sample the driver consumed: the one its last enabled effort answers
             # (ActuatorEffort.feedback_sequence). Its stamp, not the last one the sim sent, is
             # where the watchdog's timeout runs from: a DDS stall on the driver's side (332 ms
