@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 
+from .params import config_file
+
 __all__ = ['PROFILE_FILE_NAME', 'profile_path', 'apply_lockstep_profile', 'ENV_VARS']
 
 PROFILE_FILE_NAME = 'fastdds_profile.xml'
@@ -22,16 +24,7 @@ _CWD_FILE = 'DEFAULT_FASTRTPS_PROFILES.xml'
 def profile_path() -> str | None:
     """The installed profile (share/dsdm_driver/config), or the source tree's; None if neither
     exists."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        path = os.path.join(get_package_share_directory('dsdm_driver'), 'config',
-                            PROFILE_FILE_NAME)
-        if os.path.isfile(path):
-            return path
-    except Exception:  # noqa: BLE001 - not installed / no ament index: the source tree
-        pass
-    here = os.path.dirname(os.path.abspath(__file__))
-    path = os.path.normpath(os.path.join(here, '..', '..', 'config', PROFILE_FILE_NAME))
+    path = config_file(PROFILE_FILE_NAME)
     return path if os.path.isfile(path) else None
 
 

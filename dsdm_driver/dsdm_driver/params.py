@@ -32,7 +32,8 @@ import yaml
 __all__ = [
     'ParameterError', 'ParamSpec', 'Schema', 'SCHEMA', 'SPECS', 'SPEC_BY_NAME', 'PlantParams',
     'DriverParams', 'float_param', 'int_param', 'bool_param', 'str_param',
-    'read_parameter_file', 'load_parameter_file', 'default_parameter_file', 'validate_value',
+    'read_parameter_file', 'load_parameter_file', 'default_parameter_file', 'config_file',
+    'validate_value',
     'validate_set', 'plant_params', 'driver_params', 'load_defaults', 'NodeSection',
     'parse_parameter_file', 'node_name_regex', 'node_pattern_error', 'section_matches',
     'matching_sections', 'PARAMS_KEY', 'ACTUATORS_KEY', 'LOOP_KEYS', 'check_actuator_names',
@@ -792,18 +793,23 @@ def joint_parameter_sets(schema: 'Schema', flat: Mapping[str, Any], sections: It
     return out
 
 
-def default_parameter_file() -> str:
-    """The installed prototype file, or the source tree's when running from a checkout."""
+def config_file(name: str) -> str:
+    """config/<name>: the installed copy (share/dsdm_driver/config), or the source tree's when
+    running from a checkout (which may not exist either: the caller checks)."""
     try:
         from ament_index_python.packages import get_package_share_directory
-        path = os.path.join(get_package_share_directory('dsdm_driver'), 'config',
-                            'dsdm_prototype.yaml')
+        path = os.path.join(get_package_share_directory('dsdm_driver'), 'config', name)
         if os.path.isfile(path):
             return path
     except Exception:  # noqa: BLE001 - not installed / no ament index: use the source tree
         pass
     here = os.path.dirname(os.path.abspath(__file__))
-    return os.path.normpath(os.path.join(here, '..', '..', 'config', 'dsdm_prototype.yaml'))
+    return os.path.normpath(os.path.join(here, '..', '..', 'config', name))
+
+
+def default_parameter_file() -> str:
+    """The installed prototype file, or the source tree's when running from a checkout."""
+    return config_file('dsdm_prototype.yaml')
 
 
 
