@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from dsdm_driver.constants import MODE_HIGH_FORCE, MODE_HIGH_SPEED
+from dsdm_driver.model import DsdmModel
 from dsdm_driver.prototype_law import first_order_filter
 from dsdm_sim_node import closed_loop
 from dsdm_sim_node import hardware_log as hl
@@ -55,12 +56,14 @@ def params(tmp_path_factory) -> str:
     return str(path)
 
 
-def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=None):
+def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=None,
+                  setpoint=None):
     """(raw 15-column log, time of the first contact) of the sim itself under the prototype
     law; env: the scenario's environment (default: the stiff wall); f_push: the effort, or a
     function of time giving it until the contact; speed_loop (set-point [rad/s], kp, ki): f
     from the authors' outer speed loop on the filtered output velocity instead, logged with
-    its set-point."""
+    its set-point; setpoint(t) -> w1_d [rad/s]: the HS law's nullspace set-point (given as
+    the commands' expected impulse; the log does not hold it, as on the prototype)."""
     pp, dp, sp = V.load_params(params)
     kt1, kt2 = pp.m1_torque_constant, pp.m2_torque_constant
     env = env or {'type': 'fixed_obstacle', 'position': WALL, 'restitution': RESTITUTION}
@@ -69,6 +72,7 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=
     plan = []                  # (f, k) the law used, per cycle
     rows = []
     alpha = (1.0 / RATE) / (GAINS['filter_rc'] + 1.0 / RATE)
+    prep_gain = DsdmModel(pp).prep_gain
 
     def command(t):
         c = st['contact']
@@ -90,6 +94,8 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=
         plan.append((f, k))
         if k == MODE_HIGH_SPEED:
             tau = kt1 * hl.G1_MA_PER_F * f / 1000.0
+            if setpoint is not None:
+                return tau, k, setpoint(t) / prep_gain
         elif not st['locked']:
             tau = kt1 * hl.G1_MA_PER_F * f / 1000.0 * pp.r1 / pp.r2
         else:
@@ -463,6 +469,53 @@ def test_a_run_without_a_set_point_has_no_speed_loop(synthetic, params):
     pp, _, _ = V.load_params(params)
     loop = V.fit_speed_loop(V.load_run(synthetic[0], pp, ''))
     assert not loop.used and 'f replayed as logged' in loop.note
+
+
+def _sweep(t):
+    """A nullspace set-point that moves, like nullspace_no1's: 0, then a sweep to +-150 rad/s."""
+    return 0.0 if t < 0.3 else 150.0 * math.sin(2.0 * math.pi * 0.8 * (t - 0.3))
+
+
+def test_the_hs_set_point_is_read_from_the_m2_current_and_replayed(params, tmp_path):
+    """A run whose HS law tracked a nullspace set-point w1_d that the log does not hold:
+    fit_hs_setpoint recovers w1_d on every HS row from the logged M2 current (within 1 rad/s of
+    the one used), and the replay with it follows the run's M2, where w1_d = 0 leaves M2 where
+    the run's M2 was not (nullspace_no1's case: its M2 at 155 rad/s, the old replay's at rest).
+    A run at w1_d = 0 gets none."""
+    raw, _ = synthetic_run(params, env={'type': 'free'}, seconds=1.5, f_push=0.01,
+                           setpoint=_sweep)
+    path = tmp_path / 'syn_nullspace.npy'
+    np.save(path, raw)
+    pp, _, _ = V.load_params(params)
+    log = V.load_run(str(path), pp, '')
+    law = V.fit_law(log)
+    sp = V.fit_hs_setpoint(log, law)
+    assert sp.used, sp.note
+    hs = np.flatnonzero(log.mode_command == MODE_HIGH_SPEED)[2:]
+    t_cmd = log.t[hs] - 0.5 / RATE               # the cycle that used the row's set-point
+    want = np.array([_sweep(t) for t in t_cmd])
+    # a saturated M2 current bounds w1_d only (the law's |w1f - w1_d| >= 8 A / (g2 kp_hs))
+    seen = (np.abs(t_cmd - 0.3) >= 2.0 / RATE) & (np.abs(log.m2_current_command[hs]) < 7.99)
+    assert np.count_nonzero(seen) > 0.5 * len(hs)
+    np.testing.assert_allclose(sp.w1_desired[hs][seen], want[seen], atol=1.0)
+    with_sp = V.run_validation(str(path), params, 'prototype')
+    assert with_sp['hs_setpoint']['used']
+    original = V.fit_hs_setpoint
+    V.fit_hs_setpoint = lambda log, law: V.HsSetpoint(None, 'off')
+    try:
+        without = V.run_validation(str(path), params, 'prototype')
+    finally:
+        V.fit_hs_setpoint = original
+    print(f"  w2 rms: {with_sp['rms']['w2']:.1f} rad/s with the set-point, "
+          f"{without['rms']['w2']:.1f} with w1_d = 0")
+    assert with_sp['rms']['w2'] < 0.2 * without['rms']['w2'], (with_sp['rms'], without['rms'])
+
+
+def test_a_run_at_a_zero_set_point_has_none(synthetic, params):
+    pp, _, _ = V.load_params(params)
+    log = V.load_run(synthetic[0], pp, '')
+    sp = V.fit_hs_setpoint(log, V.fit_law(log))
+    assert not sp.used and sp.note.startswith('w1_d = 0'), sp.note
 
 
 def test_one_closed_loop_and_no_rclpy():

@@ -33,8 +33,9 @@ average one sample later. The authors' logger writes the new k before their driv
 it (k_real follows one sample later at the earliest, and the first currents of the new k
 appear on the next row); the next row's own time is not used, since a loop stall after the row
 (~21 ms, see Glitches) is the hardware's reaction to the brake command, not a delay of the
-command. Commands carry no expected impulse (the logs do not say when a contact was expected);
-driver.auto_downshift_on_contact is off (the log's modes are replayed).
+command. Commands carry no expected impulse (the logs do not say when a contact was expected),
+except the HS set-point below; driver.auto_downshift_on_contact is off (the log's modes are
+replayed).
 
 Pieces (default). A free-running replay of a 20-60 s run drifts away from the hardware long
 before its later shifts (the outer loops that computed f saw the hardware, not the sim), so the
@@ -66,7 +67,14 @@ sum would otherwise start on the left-out row: on a sim-made log that biases kp 
 by -10 %). Each fit falls back to the authors' defaults (PrototypeLawParams, printed "default
 (why)") when it has no unsaturated samples, or when its proportional gain comes out negative (a
 law that would push M1 away from its set-point: the run's set-point was not w1_d = 0); a
-negative integral gain is set to 0 (printed). Nothing comes from a table of known files.
+negative integral gain is set to 0 (printed). The HS law's set-point w1_d ("With w1_d from the
+preparation set-point", the logs' README) is not logged, but M2's HS current is the law's alone
+(i2 = g2 kp_hs (w1f - w1_d)): when w1_d = 0 leaves more than SETPOINT_MIN_RMS_A of it
+unexplained, fit_hs_setpoint reads w1_d from it row by row (compliant_no1, manual_no1,
+speed_no1: constant, -47 / -32 / -13 rad/s; nullspace_no1: it moves, -385..+309 rad/s, its M2
+at up to 640 rad/s in HS) and the replay gives it to the law as each HS command's expected
+impulse (p_o = w1_d / prep_gain of the plant's model: the law's preparation set-point), with
+kp_hs refitted beside it and ki_hs = 0 (printed). Nothing comes from a table of known files.
 --controller dsdm uses the profile's driver.* gains; filter_rc is still fitted: the comparison
 filters the sim's velocities with it (below).
 
@@ -80,8 +88,7 @@ the command, and the synchronisation then has 50 % more w1 to remove). So a run 
 loop (R2 >= SPEED_LOOP_MIN_R2) has it closed on the sim from each piece's start (f from the
 logged f there, the sim's output velocity through filter_rc) until the shift's brake command;
 then, and in HF, f as logged. Printed; a run without one (or another law: position loops,
-joystick), and a bag (our topics carry no set-point), replays f as logged. nullspace_no1's HS law had a nullspace set-point w1_d the log
-does not hold: its M2 turns at 155 rad/s on the prototype and stands still in the replay.
+joystick), and a bag (our topics carry no set-point), replays f as logged.
 
 Drives (either controller). Under a saturated current command the prototype's motors stopped
 accelerating at speeds that differ between runs (M1 ~230 rad/s in the stiff, compliant and
@@ -403,6 +410,67 @@ def fit_law(log: hl.HardwareLog) -> LawFit:
             out[names[1]] = i
             notes[names[1]] = notes[names[0]]
     return LawFit(out['kp'], out['ki'], out['kp_hs'], out['ki_hs'], rc, notes)
+
+
+# ---- the HS law's set-point ------------------------------------------------------------------
+SETPOINT_MIN_SAMPLES = 100   # HS samples (unsaturated M2 current) needed to infer w1_d
+SETPOINT_MIN_RMS_A = 0.05    # [A] M2 current the law with w1_d = 0 must leave unexplained
+SETPOINT_MIN_KP_HS = 1e-5    # [A*s/rad] below: the HS law is off, w1_d cannot be seen
+
+
+@dataclasses.dataclass
+class HsSetpoint:
+    """The run's HS nullspace set-point w1_d (module doc, "Law"): per log row [rad/s], or None
+    when the logged M2 current is the law's with w1_d = 0; kp_hs: the HS gain it goes with."""
+    w1_desired: np.ndarray | None
+    note: str
+    kp_hs: float = math.nan
+
+    @property
+    def used(self) -> bool:
+        return self.w1_desired is not None
+
+
+def fit_hs_setpoint(log: hl.HardwareLog, law: LawFit) -> HsSetpoint:
+    """w1_d from the logged M2 current: in HS the law commands M2 exactly g2 u_hs, u_hs =
+    kp_hs (w1f - w1_d) with the authors' ki_hs = 0, so w1_d = w1f - i2 / (g2 kp_hs) on every
+    HS row (glitch and stall rows, and each stretch's first row, which still carries the old
+    law's currents, hold the row before). Used when w1_d = 0 leaves more than
+    SETPOINT_MIN_RMS_A of M2's current unexplained (a constant set-point, or one that moves:
+    nullspace_no1); the replay then gives it to the law as the commands' preparation set-point
+    (expected impulse), with ki_hs = 0. The gain fitted with w1_d = 0 is then biased by the
+    set-point: kp_hs is refitted with a constant set-point (i2 = g2 kp_hs w1f + c) when that
+    explains the current, else a set-point that moves and kp_hs cannot both be fitted and
+    kp_hs is the authors' (PrototypeLawParams, their configured 1 mA per rad/s)."""
+    d = PrototypeLawParams()
+    kp = law.kp_hs
+    if not kp >= SETPOINT_MIN_KP_HS:
+        return HsSetpoint(None, f'none (kp_hs {kp:.3g}: the HS law is off)')
+    hs = (log.mode_command == MODE_HIGH_SPEED) & (log.mode_real == MODE_HIGH_SPEED)
+    rows = hs & np.concatenate([[False], hs[:-1]]) & ~(log.m1_zero | log.m1_spike | log.stall)
+    i2, w1f = log.m2_current_command, log.m1_velocity
+    free = rows & (np.abs(i2) < 0.999 * d.current_limit)
+    n = int(np.count_nonzero(free))
+    if n < SETPOINT_MIN_SAMPLES:
+        return HsSetpoint(None, f'none ({n} HS samples, {SETPOINT_MIN_SAMPLES} needed)')
+    rms = float(np.sqrt(np.mean((i2[free] - d.g2 * kp * w1f[free]) ** 2)))
+    if rms <= SETPOINT_MIN_RMS_A:
+        return HsSetpoint(None, f'w1_d = 0 (M2 current explained to {rms:.3f} A rms)')
+    a = np.c_[d.g2 * w1f[free], np.ones(n)]
+    coef = np.linalg.lstsq(a, i2[free], rcond=None)[0]
+    const_rms = float(np.sqrt(np.mean((i2[free] - a @ coef) ** 2)))
+    if coef[0] > 0.0 and const_rms <= SETPOINT_MIN_RMS_A:
+        kp, how = float(coef[0]), f'kp_hs {coef[0]:.4g} fitted with it constant'
+    else:
+        kp, how = d.kp_hs, f"it moves: the authors' kp_hs {d.kp_hs:g}"
+    raw = np.where(rows, w1f - i2 / (d.g2 * kp), np.nan)
+    idx = np.where(rows, np.arange(len(raw)), 0)
+    np.maximum.accumulate(idx, out=idx)           # hold the last HS row's value
+    w1d = np.where(np.isnan(raw[idx]), 0.0, raw[idx])
+    q = np.percentile(w1d[free], [5, 50, 95])
+    return HsSetpoint(w1d, f'from the M2 current ({n} samples; w1_d = 0 would leave '
+                           f'{rms:.2f} A rms; {how}): median {q[1]:.1f} rad/s, 5-95 % '
+                           f'{q[0]:.1f}..{q[2]:.1f}', kp)
 
 
 # ---- the outer speed loop ----------------------------------------------------------------------
@@ -910,7 +978,7 @@ def command_torques(log: hl.HardwareLog, pp) -> tuple[np.ndarray, np.ndarray]:
 
 def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rate: float,
              drv: dict, speed_loop: SpeedLoop | None = None,
-             filter_rc: float = 0.0) -> SimTrace:
+             filter_rc: float = 0.0, setpoint: HsSetpoint | None = None) -> SimTrace:
     t_log = log.t
     n = len(t_log)
     start, end = seg.start, seg.end
@@ -922,6 +990,9 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     mode = log.mode_command
     sync_scale = pp.r1 / pp.r2
     proto = controller == SHIFT_LAW_PROTOTYPE
+    # the HS law's set-point as the command's expected impulse (w1_d = prep_gain p_o)
+    impulses = (setpoint.w1_desired / DsdmModel(pp).prep_gain
+                if proto and setpoint is not None and setpoint.used else None)
     k0 = max(start - 1, 0)
     state = {'locked': bool(log.mode_real[start] == MODE_HIGH_FORCE), 'k': k0}
     # the outer speed loop, closed on the sim from the piece's start until the shift's brake
@@ -950,7 +1021,7 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
         else:
             t_hs, t_hf = float(tau_hs[k]), float(tau_hf[k])
         if m == MODE_HIGH_SPEED:
-            return t_hs, m, math.nan
+            return t_hs, m, math.nan if impulses is None else float(impulses[k])
         if proto and not state['locked']:
             return t_hs * sync_scale, m, math.nan
         return t_hf, m, math.nan
@@ -1125,6 +1196,12 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     law = fit_law(log)
     speed_loop = fit_speed_loop(log)
     proto = controller == SHIFT_LAW_PROTOTYPE
+    setpoint = fit_hs_setpoint(log, law) if proto else HsSetpoint(None, 'not used (dsdm)')
+    if setpoint.used:
+        # the law's HS gains go with the set-point (fit_hs_setpoint)
+        law.notes['kp_hs'] = f'with the set-point below (fitted with w1_d = 0: {law.kp_hs:.3g})'
+        law.notes['ki_hs'] = f'0 with the set-point below (fitted with w1_d = 0: {law.ki_hs:.3g})'
+        law.kp_hs, law.ki_hs = setpoint.kp_hs, 0.0
     rate = float(round(sample_rate(log))) if proto else float(sp.rate)
     drv = dict(shift_law=controller)
     if proto:
@@ -1148,6 +1225,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         say('  law (from this run): ' + ', '.join(
             f'{nm} {getattr(law, nm):.4g} [{law.notes[nm]}]'
             for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')))
+        say(f'  HS set-point (from this run): {setpoint.note}')
     else:
         say(f'  law: the profile\'s driver.* (dsdm); logged velocity filter for the comparison: '
             f'filter_rc {law.filter_rc:.4g} s [{law.notes["filter_rc"]}]')
@@ -1173,7 +1251,8 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
                                              if lead is not None else ' (whole run)'))
     traces = []
     for q, s in enumerate(segs):
-        tr = simulate(log, s, controller, pp, dp, sp, rate, drv, speed_loop, law.filter_rc)
+        tr = simulate(log, s, controller, pp, dp, sp, rate, drv, speed_loop, law.filter_rc,
+                      setpoint)
         traces.append(tr)
         extra = f'; {tr.clamped} commands clamped' if tr.clamped else ''
         extra += f'; controller fault: {tr.fault_text}' if tr.faults else ''
@@ -1192,6 +1271,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
         'law_notes': law.notes, 'law_used': proto,
+        'hs_setpoint': {'used': setpoint.used, 'note': setpoint.note},
         'speed_loop': {'kp': _num(speed_loop.kp, 6), 'ki': _num(speed_loop.ki, 6),
                        'r2': _num(speed_loop.r2, 4), 'samples': speed_loop.samples,
                        'used': speed_loop.used, 'note': speed_loop.note},
