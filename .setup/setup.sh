@@ -10,6 +10,7 @@ top=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$top"
 VENV="$top/.venv"
 PY_SYS=${PYTHON:-python3.11}
+UV_VERSION=0.13.8          # the installer of the pinned wheels (step 2)
 STAMP_VENV="$VENV/.dsdm-requirements.sha256"
 STAMP_FIX="$VENV/.dsdm-cmake-fixed"
 STAMP_BUILD="$top/install/.dsdm-build.sha256"
@@ -50,9 +51,19 @@ if [ ! -f "$STAMP_VENV" ] || [ "$(cat "$STAMP_VENV")" != "$req_sha" ] || [ ! -x 
     say "creating $VENV"
     "$PY_SYS" -m venv "$VENV" >"$log" 2>&1 || fail "venv (python -m venv)" "$log"
   fi
+  # uv (pinned, from PyPI like the rest) installs the same pinned set ~5x faster than pip
+  # (parallel downloads; 15 s against 78 s here); the bytecode is compiled as pip would, or
+  # every process of the tests would compile rclpy and numpy again. pip when uv cannot run.
   say "installing pinned requirements into .venv (log: $log)"
-  "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r requirements.txt >>"$log" 2>&1 \
-    || fail "pip install -r requirements.txt" "$log"
+  if "$VENV/bin/python" -m pip install --disable-pip-version-check -q "uv==$UV_VERSION" >>"$log" 2>&1 \
+      && "$VENV/bin/uv" pip install --python "$VENV/bin/python" --compile-bytecode -q \
+           -r requirements.txt >>"$log" 2>&1; then
+    :
+  else
+    say "uv could not install them (log: $log); installing with pip instead"
+    "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r requirements.txt >>"$log" 2>&1 \
+      || fail "pip install -r requirements.txt" "$log"
+  fi
   "$VENV/bin/python" -c 'import rclpy, numpy, mcap, yaml, colcon_core' >>"$log" 2>&1 \
     || fail "import check of the installed wheels" "$log"
   echo "$req_sha" >"$STAMP_VENV"
