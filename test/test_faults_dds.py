@@ -201,7 +201,13 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     r = pr.call(SetBool, f'{pair.ns}/dsdm_driver/enable', SetBool.Request(data=True))
     assert r.success
     s = _wait_phase(pr, PHASE_HF, after=t_dead, timeout=60.0)
-    pair.wait_sim_done()
+    # The checks need the run up to HF, not to the sim's --duration: at that end of run the
+    # sim would wait for the killed driver's reader to acknowledge (FLUSH_END_OF_RUN_S), which
+    # it never does until DDS drops it with its participant's 20 s lease. Ctrl-C waits 5 s.
+    wait_for(lambda: stamp(pr.last('truth')[0]) > stamp(s), 30, what='the truth past HF')
+    assert pair.procs.stop(pair.sim) == 0, pair.logs()
+    assert pair.procs.stop(pair.driver) == 0, pair.logs()
+    pr.sync()
     efforts = pr.messages('effort', n_eff)
     truth = [m for m in pr.messages('truth') if stamp(m) > t_dead]
     _limits_ok(efforts)
