@@ -104,4 +104,11 @@ if [ ! -f "$STAMP_BUILD" ] || [ "$(cat "$STAMP_BUILD")" != "$src_sha" ]; then
   echo "$src_sha" >"$STAMP_BUILD"
   say "built: $(ls install | grep -v -e '\.' -e '^COLCON_IGNORE$' | tr '\n' ' ')"
 fi
+# ---- step 5: bytecode of our packages and the test tools --------------------------------------
+# With PYTHONDONTWRITEBYTECODE set (as on these machines) Python never caches what it compiles,
+# so every node and tool process would compile our ~15,000 lines again (0.2 s of each start; the
+# suite starts hundreds). compileall writes the caches once; a stale one (an edited file) is
+# recompiled in memory by Python as usual. Cheap when nothing changed.
+"$VENV/bin/python" -m compileall -q -j 0 dsdm_driver/dsdm_driver dsdm_sim_node/dsdm_sim_node \
+  test/tools test/bench >"$LOG_DIR/compileall.log" 2>&1 || fail "compileall" "$LOG_DIR/compileall.log"
 say "ready"
