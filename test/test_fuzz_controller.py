@@ -35,9 +35,9 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 PROFILE = settings.get_profile('dsdm-fuzz')
 
-# Each cycle is drawn as one integer (decoded below into the discrete choices: few draws keep
-# 10,000 sequences within CI time; 0 decodes to the ordinary case, so shrinking heads there)
-# and two floats (motor velocities, also used as torques and impulses).
+# Each cycle is one integer of choices (decoded below; 0 decodes to the ordinary case, so
+# shrinking heads there) and two floats (motor velocities, also used as torques and impulses),
+# cut from the sequence's bytes (`sequences`, below).
 TORQUES = (None, 0.01, -0.01, 0.03, -0.03, 0.0, -0.0, math.nan, math.inf, -math.inf, 1e300,
            -1e300, 5e-324, 0.0869565, -0.0295359, 1e-9)
 MODES = (1, 2, 1, 2, 0, 3, 255, 1)
@@ -81,9 +81,43 @@ def decode(code, fa, fv):
     return cmds, fb, dis != 15, clr == 15
 
 
-steps = st.tuples(st.integers(0, (1 << 52) - 1), st.floats(-600.0, 600.0),
-                  st.floats(-600.0, 600.0))
-sequences = st.lists(steps, min_size=1, max_size=26)
+# One byte string per sequence, cut into cycles of STEP_BYTES: a byte that says how unusual the
+# cycle is, 7 bytes of choices (52 bits, decode()) and two velocities of 2 bytes, each with a
+# byte saying what kind of value it is. One draw per sequence instead of three per cycle (the
+# drawing, not the controller, was ~70 % of this test's time under cProfile). The kinds follow
+# what hypothesis's own integers / floats draws favour (the ordinary cycle, zero, the range's
+# ends, values next to the thresholds); bytes shrink towards zeros: the ordinary cycle at rest.
+STEP_BYTES = 14
+MAX_STEPS = 26
+NASTY = (0.0, -0.0, 600.0, -600.0, 5e-324, -5e-324, 1.0, -1.0, 10.0, -10.0, 9.999999,
+         -9.999999, 150.0, -150.0, 600.0 * (1 - 1e-16), 599.5)
+
+
+def _velocity(kind: int, u: int) -> float:
+    """kind < 64: 0.0; < 128: one of NASTY; else u over [-600, 600] rad/s."""
+    if kind < 64:
+        return 0.0
+    if kind < 128:
+        return NASTY[u % len(NASTY)]
+    return (u - 32768) * (600.0 / 32768.0)
+
+
+def _steps(blob: bytes) -> list:
+    out = []
+    for i in range(0, len(blob) - STEP_BYTES + 1, STEP_BYTES):
+        b = blob[i:i + STEP_BYTES]
+        # half the cycles ordinary (code 0), as hypothesis's integers favour small values
+        code = 0 if b[0] < 128 else int.from_bytes(b[1:8], 'little') & ((1 << 52) - 1)
+        out.append((code, _velocity(b[8], int.from_bytes(b[9:11], 'little')),
+                    _velocity(b[11], int.from_bytes(b[12:14], 'little'))))
+    return out
+
+
+@st.composite
+def sequences(draw):
+    # the length drawn on its own: a binary draw alone is mostly a cycle or two long
+    n = draw(st.integers(1, MAX_STEPS))
+    return _steps(draw(st.binary(min_size=n * STEP_BYTES, max_size=n * STEP_BYTES)))
 drivers = st.sampled_from([
     {}, {'sync_timeout_policy': 'fault'}, {'preparation_enabled': False},
     {'auto_downshift_on_contact': False}, {'encoder_noise_ticks': 0},
@@ -110,7 +144,7 @@ class _Plant:
 
 @seed(FUZZ_SEED)
 @settings(PROFILE)
-@given(seq=sequences, drv=drivers)
+@given(seq=sequences(), drv=drivers)
 def test_controller_invariants_hold_for_any_input(seq, drv):
     _counter['sequences'] += 1
     c = C.ShiftController(PP, DP.replace(**drv) if drv else DP)
