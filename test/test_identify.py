@@ -178,8 +178,9 @@ def test_brake_delays_from_the_counts():
 def test_the_command_line(bags, tmp_path):
     exe = executable('dsdm_sim_node', 'identify')
     out = str(tmp_path / 'my_actuator.yaml')
-    r = subprocess.run([exe, *bags, '-o', out, '--refine', '--keys', 'i1,io,b1',
-                        '--max-windows', '6', '--json', str(tmp_path / 'fit.json')],
+    # the program's contract (the fit itself: test_the_fit_recovers_known_parameters)
+    r = subprocess.run([exe, *bags, '-o', out, '--refine', '--keys', 'i1,io',
+                        '--max-windows', '4', '--json', str(tmp_path / 'fit.json')],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert 'i1' in r.stdout and '+-1 sigma' in r.stdout and os.path.exists(out)
