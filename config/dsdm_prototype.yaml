@@ -120,6 +120,8 @@
                                      # k, wait for the effort answering k, integrate one period
       rate: 1000.0                   # [Hz] simulation / feedback rate
       substeps: 20                   # [-] integration sub-steps per period (>= 10)
+      truth_rate: 1000.0             # [Hz] dsdm/sim/truth rate (>= rate: every step; 0 = none;
+                                     # a realtime robot needs little of it)
       effort_timeout: 0.5            # [s] drive watchdog: no effort -> zero torque, brake engaged
                                      # (armed by the first enabling effort; README, Timeouts)
       lockstep_timeout: 0.5          # [s wall] lockstep: wait this long for an answer, then step

@@ -144,7 +144,10 @@ def test_three_joints_in_one_lockstep_process(procs, namespace, ros):
     sim = procs.start([executable('dsdm_sim_node', 'node'), '--max-steps', str(steps),
                        '--wait-for', '/clock=1',
                        '--ros-args', '-r', f'__ns:={namespace}', '-p', 'actuators:=[a, b, c]',
-                       '-p', 'sim.pacing:=lockstep', '-p', 'c.sim.seed:=7'], name='sim_multi')
+                       '-p', 'sim.pacing:=lockstep', '-p', 'c.sim.seed:=7',
+                       # joint b without ground truth, c's at a quarter of the rate
+                       '-p', 'b.sim.truth_rate:=0.0', '-p', 'c.sim.truth_rate:=250.0'],
+                      name='sim_multi')
     probe = Probe(namespace, {}, node_name='sim_multi_probe')
     ans = None
     try:
@@ -181,7 +184,9 @@ def test_three_joints_in_one_lockstep_process(procs, namespace, ros):
         for j in 'abc':     # sample 0 may have been sent again before its first answer
             counts = dict(re.findall(r'(\w+)=(\d+)', log.split(f'[sim:{j}] ')[1].split('\n')[0]))
             assert int(counts['sent_feedback']) >= steps + 1, counts
-            assert int(counts['sent_truth']) == steps + 1 and counts['efforts'] == str(steps)
+            truth = {'a': steps + 1, 'b': 0, 'c': (steps + 1 + 3) // 4}[j]   # samples 0, 4, ..
+            assert int(counts['sent_truth']) == truth and counts['efforts'] == str(steps), \
+                (j, counts)
         assert ans.clock_stamps == [k * 1_000_000 for k in range(steps + 1)], \
             (len(ans.clock_stamps), ans.clock_stamps[:3])
         assert 'late 0' in log and 'watchdog trips 0' in log, log

@@ -177,6 +177,10 @@ class SimJoint:
             ActuatorEffort, self.effort_topic, lambda m: None, HW_QOS,
             callback_group=PolledCallbackGroup(), raw=True)
         self.sent_feedback = self.sent_truth = 0
+        # dsdm/sim/truth every `truth_every` samples (sim.truth_rate; 0: none)
+        tr = self.sp.truth_rate
+        self.truth_every = 0 if tr <= 0.0 else max(1, int(round(self.sp.rate / tr)))
+        self._truth_phase = 0
         self.effort = None            # lockstep: the answer to the current sample, once taken
         self.answered = False         # lockstep: an effort has answered one of its samples
         self._effort_publishers = 0
@@ -235,8 +239,11 @@ class SimJoint:
         else:
             self.pub_fb.publish(core.feedback())
             self.sent_feedback += 1
-        self.pub_truth.publish(core.truth())
-        self.sent_truth += 1
+        if self.truth_every:
+            if self._truth_phase == 0:
+                self.pub_truth.publish(core.truth())
+                self.sent_truth += 1
+            self._truth_phase = (self._truth_phase + 1) % self.truth_every
 
     def resend_feedback(self):
         self.pub_fb.publish(self.core.feedback())

@@ -34,6 +34,8 @@ SIM_SPECS = (
        ('realtime', 'lockstep')),
     _f('sim.rate', 'Hz', 'simulation and feedback rate', 10.0, 10000.0),
     _i('sim.substeps', '-', 'integration sub-steps per period', 10, 10000),
+    _f('sim.truth_rate', 'Hz', 'dsdm/sim/truth publication rate (>= sim.rate: every step; '
+       '0 = none)', 0.0, 1e5),
     _f('sim.effort_timeout', 's', 'drive watchdog: no effort -> zero torque, brake engaged',
        0.0, 10.0, low_open=True, runtime=True),
     _f('sim.lockstep_timeout', 's', 'lockstep: wall time to wait for an answer before stepping '

@@ -2,6 +2,7 @@
 (`actuators`) against one process pair per joint, and the physical limit of this stack.
 
     python -m bench.robot [--joints 1,3,6] [--duration 10] [--json FILE]     (from test/)
+                          [--param driver.state_rate:=100.0 --param sim.truth_rate:=0.0]
 
 For each N (issue 13's bench table):
   shared    one realtime driver and one realtime sim hosting N joints (elbow-style: the odd
@@ -56,18 +57,33 @@ def _f(kv, key):
         return math.nan
 
 
+def node_params(params, node: str) -> list[str]:
+    """The -p arguments of `params` (KEY:=VALUE) that concern `node` ('driver' or 'sim'):
+    driver.* (also <joint>.driver.*) the driver's, sim.* the sim's, anything else both's."""
+    out = []
+    for kv in params:
+        key = kv.split(':=', 1)[0]
+        section = key.split('.')[-2] if key.count('.') >= 1 else ''
+        if section in ('driver', 'sim') and section != node:
+            continue
+        out += ['-p', kv]
+    return out
+
+
 def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
-               rate: float = 1000.0) -> dict:
-    """N joints in one driver + one sim process (module doc)."""
+               rate: float = 1000.0, params=()) -> dict:
+    """N joints in one driver + one sim process (module doc); params: KEY:=VALUE more."""
     joints = joint_names(n)
     ns = f'/bench_robot{os.getpid()}_{n}'
     act = ['-p', f'actuators:=[{", ".join(joints)}]']
     ros = ['--ros-args', '-r', f'__ns:={ns}', *act, *_ratio_args(joints)]
     sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 8.0}',
-                   *ros, '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0'],
+                   *ros, '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0',
+                   *node_params(params, 'sim')],
                   os.path.join(logdir, f'robot{n}_sim.log'))
     drv = P.start([P.executable('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
-                   '-p', 'driver.auto_downshift_on_contact:=false'],
+                   '-p', 'driver.auto_downshift_on_contact:=false',
+                   *node_params(params, 'driver')],
                   os.path.join(logdir, f'robot{n}_driver.log'))
     from .__main__ import _Diagnostics
     diag = _Diagnostics('bench_robot_diagnostics')
@@ -124,14 +140,16 @@ def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
     }
 
 
-def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0) -> dict:
+def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0,
+                params=()) -> dict:
     """bench/c_floor.c against a realtime sim of N joints: the DDS traffic without Python."""
     joints = joint_names(n)
     ns = f'/bench_cfloor{os.getpid()}_{n}'
     sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 40.0}',
                    '--ros-args', '-r', f'__ns:={ns}', '-p', f'actuators:=[{", ".join(joints)}]',
                    *_ratio_args(joints), '-p', 'sim.pacing:=realtime',
-                   '-p', 'sim.effort_timeout:=10.0'], os.path.join(logdir, f'cfloor{n}_sim.log'))
+                   '-p', 'sim.effort_timeout:=10.0', *node_params(params, 'sim')],
+                  os.path.join(logdir, f'cfloor{n}_sim.log'))
     try:
         time.sleep(2.0)
         r = c_floor.run(ns, joints, duration, rate, wait=30.0)
@@ -141,7 +159,7 @@ def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0) -> d
 
 
 def run_robot_bench(counts=(1, 3, 6), duration: float = 10.0, logdir: str | None = None,
-                    pairs: bool = True) -> dict:
+                    pairs: bool = True, params=()) -> dict:
     from .__main__ import scaling
     logdir = logdir or tempfile.mkdtemp(prefix='dsdm_robot_')
     tmp = tempfile.mkdtemp(prefix='dsdm_robot_c_')
@@ -150,10 +168,10 @@ def run_robot_bench(counts=(1, 3, 6), duration: float = 10.0, logdir: str | None
     for n in counts:
         print(f'[bench.robot] {n} joint(s) in one driver + one sim process ({duration:g} s)',
               flush=True)
-        res['shared'].append(run_shared(n, duration, logdir, baseline_exe))
+        res['shared'].append(run_shared(n, duration, logdir, baseline_exe, params=params))
         print(f'[bench.robot] C floor, {n} joint(s)', flush=True)
         try:
-            res['c_floor'].append(run_c_floor(n, duration, logdir))
+            res['c_floor'].append(run_c_floor(n, duration, logdir, params=params))
         except (RuntimeError, subprocess.SubprocessError) as e:
             res['c_floor'].append({'joints': n, 'error': str(e)})
         if pairs:
@@ -198,14 +216,21 @@ def main(argv=None) -> int:
     ap.add_argument('--no-pairs', action='store_true', help='skip the one-pair-per-joint runs')
     ap.add_argument('--json', help='write the figures to this file')
     ap.add_argument('--logs', help='keep the node logs in this directory')
+    ap.add_argument('--param', action='append', default=[], metavar='KEY:=VALUE',
+                    help='a parameter of the shared runs (driver.* to the driver, sim.* to the '
+                         'sim, others to both), e.g. driver.state_rate:=100.0; repeatable')
     a = ap.parse_args(argv)
+    for kv in a.param:
+        if ':=' not in kv:
+            ap.error(f'--param: expected KEY:=VALUE, got {kv!r}')
     try:
         counts = tuple(int(x) for x in a.joints.split(',') if x)
     except ValueError:
         ap.error(f'--joints: expected numbers like 1,3,6, got {a.joints!r}')
     if a.logs:
         os.makedirs(a.logs, exist_ok=True)
-    res = run_robot_bench(counts, a.duration, a.logs, not a.no_pairs)
+    res = run_robot_bench(counts, a.duration, a.logs, not a.no_pairs, a.param)
+    res['params'] = a.param
     print(table(res))
     if a.json:
         with open(a.json, 'w') as f:
