@@ -170,18 +170,25 @@ def test_monitor_faults_on_max_rejected_within_one_second_and_drops_the_hold():
 
 
 # ---- torque residual ------------------------------------------------------------------------
-def _residual_run(tau1, tau2, lost=None, n=60, plant=PP):
-    """HS free motion integrated with the model (eq. f2); `lost` = 'm1' / 'm2': that motor
-    gives nothing from sample 20 on while the residual believes it does."""
+def _residual_run(tau1, tau2, lost=None, n=60, plant=PP, w_o=0.5, w1=20.0, coulomb=True):
+    """HS free motion integrated with the model (eq. f2), each sliding rotor slowed by its
+    plant.m*_coulomb_friction; `lost` = 'm1' / 'm2': that motor gives nothing from sample 20 on
+    while the residual believes it does. coulomb=False: the observer without its Coulomb
+    term (as before 2026-12-21)."""
     faults = Faults()
     r = TorqueResidual(plant, faults)
     r.set_params(DP)
-    w_o, w1, q1, q2 = 0.5, 20.0, 0.0, 0.0
+    if not coulomb:
+        r._c1 = r._c2 = 0.0
+    q1, q2 = 0.0, 0.0
     w2 = M.w2(w_o, w1)
+    c1, c2 = plant.m1_coulomb_friction, plant.m2_coulomb_friction
     for k in range(n):
         r.commanded(tau1, tau2, True)
         a1, a2 = (0.0 if lost == 'm1' and k >= 20 else tau1,
                   0.0 if lost == 'm2' and k >= 20 else tau2)
+        a1 -= math.copysign(c1, w1) if w1 else 0.0
+        a2 -= math.copysign(c2, w2) if w2 else 0.0
         dwo, dw1 = M.hs_accel(w_o, w1, a1, a2, 0.0)
         w_o, w1 = w_o + dwo * T, w1 + dw1 * T
         w2_new = M.w2(w_o, w1)
@@ -221,6 +228,24 @@ def test_residual_allows_the_dry_friction_band_and_still_sees_a_larger_loss():
     seed = TorqueResidual(PP, Faults())
     seed.set_params(DP)
     assert seed.friction_band == 0.0               # no dry friction: the check as before
+
+
+def test_a_sliding_m2s_coulomb_friction_is_no_residual():
+    """The authors' nullspace motion: M2 sliding at ~600 rad/s in HS with the calibrated
+    profile's Coulomb friction (0.028 N*m, x20.4 at the M1 port: 0.57 N*m, within 3 % of the
+    band). The observer's Coulomb term of a sliding rotor takes it out of the residual; without
+    it the residual is that friction (the replay of nullspace_no1 faulted on it)."""
+    fr = PP.replace(m1_coulomb_friction=0.025, m1_static_friction=0.025,
+                    m2_coulomb_friction=0.028, m2_static_friction=0.028,
+                    m2_no_load_speed=2000.0, m2_stall_torque=0.2)    # M2 fast, as on the hardware
+    # w2 = R2 (w_o - w1 / R1): about -970 rad/s; each motor's torque about its friction, so
+    # that neither rotor stops within the run (a sticking rotor is the band's case)
+    w_o, w1, tau1, tau2 = -1.0, 24.0, 0.03, -0.028
+    r, faults = _residual_run(tau1, tau2, plant=fr, w_o=w_o, w1=w1)
+    assert not faults and abs(r.value) < 0.01 * DP.torque_fault_threshold, r.value
+    old, _ = _residual_run(tau1, tau2, plant=fr, w_o=w_o, w1=w1, coulomb=False)
+    known = 0.025 + fr.r2 / fr.r1 * 0.028           # M1's and M2's Coulomb at the port
+    np.testing.assert_allclose(abs(old.value), known, rtol=0.02)
 
 
 # ---- allocator and "M2 holds" -----------------------------------------------------------------

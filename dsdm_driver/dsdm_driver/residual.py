@@ -17,8 +17,12 @@ Dry friction (plant.m*_coulomb_friction / m*_static_friction) adds an unknown to
 up to the breakaway level of M1 and (R2/R1) times that of M2 while a rotor sticks, whose share
 the encoders cannot tell. A residual is a fault only beyond threshold + that band
 (`friction_band`): with the real prototype's M2 held by its gearbox in HS (static ~0.03 N*m,
-x20 at the port) the check then catches only a loss larger than the band, and says so. No
-dry friction (the seed table): band 0, the check as before.
+x20 at the port) the check then catches only a loss larger than the band, and says so. A rotor
+that slides (turned more than SLIDE_SPEED over the period) has its Coulomb friction of known
+sign in F: -c1 sgn(w1) + (R2/R1) c2 sgn(w2). Left out, a sliding M2 alone (the authors'
+nullspace motion in HS, M2 at 640 rad/s) put 20 x 0.028 = 0.57 N*m at the port, within 3 % of
+the band: the replay of nullspace_no1 faulted on it. No dry friction (the seed table): band 0,
+no Coulomb term, the check as before.
 """
 from __future__ import annotations
 
@@ -33,6 +37,9 @@ __all__ = ['TorqueResidual', 'TORQUE_RESIDUAL_WINDOW', 'near_envelope']
 # Half window of the M1-port torque residual [s] (two of them: 20 ms): long enough that encoder
 # quantisation stays well below the threshold, short enough to catch a lost motor in ~10 ms.
 TORQUE_RESIDUAL_WINDOW = 0.010
+# [rad/s] a rotor that turned faster than this over a period slides: its Coulomb friction has the
+# sign of its motion (module doc); ~3 encoder counts per ms, well above quantisation
+SLIDE_SPEED = 10.0
 
 
 def near_envelope(tau: float, w: float, stall: float, no_load: float) -> bool:
@@ -68,6 +75,7 @@ class TorqueResidual:
         self._mom = self._int = 0.0
         self.threshold = 0.0
         self.friction_band = 0.0       # [N*m] dry friction the port may carry (module doc)
+        self._c1 = self._c2 = 0.0      # [N*m] Coulomb friction of M1, of M2 at the port
         self._period = 1e-3
         self.value = math.nan          # last residual [N*m]
         # torques commanded for the interval that ends at the next sample
@@ -82,6 +90,7 @@ class TorqueResidual:
         p = self.plant
         self.friction_band = (max(p.m1_coulomb_friction, p.m1_static_friction) +
                               p.r2 / p.r1 * max(p.m2_coulomb_friction, p.m2_static_friction))
+        self._c1, self._c2 = p.m1_coulomb_friction, p.r2 / p.r1 * p.m2_coulomb_friction
         self._period = 1.0 / drv.control_rate
         n = 2 * max(1, int(round(TORQUE_RESIDUAL_WINDOW * drv.control_rate))) + 1
         if n != len(self._p):
@@ -129,6 +138,16 @@ class TorqueResidual:
         k = p.r2 / p.r1
         q_m = p.i1 * q1 - k * p.i2 * q2
         f = (self.tau1 - k * self.tau2) * dt - p.b1 * dq1 + k * p.b2 * dq2
+        if self._c1 or self._c2:
+            s = SLIDE_SPEED * dt           # sliding rotors' Coulomb friction (module doc)
+            if dq1 > s:
+                f -= self._c1 * dt
+            elif dq1 < -s:
+                f += self._c1 * dt
+            if dq2 > s:
+                f += self._c2 * dt
+            elif dq2 < -s:
+                f -= self._c2 * dt
         size = len(self._p)                # 2m + 1
         if self._n == 0:
             self._mom = 0.0                # integral of F since the window origin [N*m*s]
