@@ -1199,8 +1199,9 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
     setpoint = fit_hs_setpoint(log, law) if proto else HsSetpoint(None, 'not used (dsdm)')
     if setpoint.used:
         # the law's HS gains go with the set-point (fit_hs_setpoint)
-        law.notes['kp_hs'] = f'with the set-point below (fitted with w1_d = 0: {law.kp_hs:.3g})'
-        law.notes['ki_hs'] = f'0 with the set-point below (fitted with w1_d = 0: {law.ki_hs:.3g})'
+        for nm in ('kp_hs', 'ki_hs'):
+            law.notes[nm] = (f'with the set-point below (w1_d = 0 gave {getattr(law, nm):.3g}, '
+                             f'{law.notes[nm]})')
         law.kp_hs, law.ki_hs = setpoint.kp_hs, 0.0
     rate = float(round(sample_rate(log))) if proto else float(sp.rate)
     drv = dict(shift_law=controller)
