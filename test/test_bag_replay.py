@@ -9,6 +9,7 @@
   and a service event topic) replay, with one warning for the unknown type.
 """
 import json
+import math
 import os
 import random
 import signal
@@ -70,11 +71,18 @@ class _Listener:
                 Clock, '/clock', lambda _m: None, q, callback_group=group, raw=True)
         self.waiter = Waiter(self.node.context, list(self.subs.values()))
         self.got = []
+        # [ns, system clock] when this side first saw a publisher on every topic: the player
+        # starts when *it* sees the subscriptions, and samples sent before this side matched
+        # arrive only when DDS repairs them (seen once: 15 s later)
+        self.matched_ns = None
 
     def collect(self, until, timeout):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and not until(self.got):
             self.waiter.wait(50_000_000)
+            if self.matched_ns is None and all(
+                    s.get_publisher_count() > 0 for s in self.subs.values()):
+                self.matched_ns = time.time_ns()
             for t, s in self.subs.items():
                 while True:
                     x = s.handle.take_message(s.msg_type, True)
@@ -135,16 +143,25 @@ def test_rate_2_of_a_10_s_bag_takes_5_s_with_p99_timing_error_under_2_ms(procs, 
     sent = np.array([got[i][2]['source_timestamp'] for i in order], dtype=np.int64)
     recv = np.array([got[i][2]['received_timestamp'] for i in order], dtype=np.int64)
     bag_span = (lt[-1] - lt[0]) / 2.0
-    took = recv[-1] - recv[0]
+    took = sent[-1] - sent[0]                   # the player's own pacing
     assert abs(took - bag_span) <= 0.05 * bag_span, (took / 1e9, bag_span / 1e9)
     want = np.diff(lt) / 2.0
     bound = 2e6 + baseline['interval_p99']
+    # as received: the intervals between samples both sent after this side had matched
+    matched = ls.matched_ns if ls.matched_ns is not None else int(sent[-1]) + 1
+    seen = (sent[:-1] >= matched) & (sent[1:] >= matched)
+    recv_err = (np.diff(recv) - want)[seen]
     facts = (f'p99 send {_p99(np.diff(sent) - want) / 1e6:.3f} ms, receive '
-             f'{_p99(np.diff(recv) - want) / 1e6:.3f} ms; bare sleeper on this machine: '
-             f'interval p99 {baseline["interval_p99"] / 1e6:.3f} ms, lateness p99 '
-             f'{baseline["p99"] / 1e6:.3f} ms; {out.strip()}')
+             f'{_p99(recv_err) / 1e6 if seen.any() else math.nan:.3f} ms over {seen.sum()} of '
+             f'{len(seen)} intervals (the rest sent before the listener had matched); bare '
+             f'sleeper on this machine: interval p99 {baseline["interval_p99"] / 1e6:.3f} ms, '
+             f'lateness p99 {baseline["p99"] / 1e6:.3f} ms; {out.strip()}')
     assert _p99(np.diff(sent) - want) <= bound, facts
-    assert _p99(np.diff(recv) - want) <= 4e6 + 2 * baseline['interval_p99'], facts
+    if seen.sum() >= 100:
+        assert _p99(recv_err) <= 4e6 + 2 * baseline['interval_p99'], facts
+    else:          # discovery on the listener's side came after the playback: nothing to time
+        print(f'  the listener matched {(matched - sent[0]) / 1e9:.1f} s after the first '
+              'sample: the reception timing is not measured in this run')
     assert 'timing error p50' in out and 'published %d messages' % n in out
     print(facts)
 
