@@ -7,7 +7,7 @@ import pytest
 
 from dsdm_driver import params as P
 from dsdm_driver import rt
-from dsdm_driver.pacing import PHASE_SLACK, PhaseLock
+from dsdm_driver.pacing import PHASE_SLACK, PhaseLock, periods_per_publish
 
 MS = 1_000_000   # ns
 
@@ -160,3 +160,11 @@ def test_scheduling_is_applied_or_refused_in_one_sentence():
     assert _in_thread(lambda: rt.apply_to_this_thread(0, set(), False)) == []
     assert os.sched_getscheduler(0) == before
     assert rt.describe_this_thread().startswith(('SCHED_OTHER', 'SCHED_FIFO'))
+
+
+def test_periods_per_publish():
+    assert periods_per_publish(1000.0, 1000.0) == 1
+    assert periods_per_publish(1000.0, 5000.0) == 1       # above the loop's rate: every period
+    assert periods_per_publish(1000.0, 100.0) == 10
+    assert periods_per_publish(1000.0, 300.0) == 3        # the nearest whole number of periods
+    assert periods_per_publish(1000.0, 0.0) == 0          # never

@@ -13,6 +13,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from . import conversions as cv
+from .pacing import periods_per_publish
 
 __all__ = ['CycleOutput']
 
@@ -34,8 +35,8 @@ class CycleOutput:
         self.last_seq = 0
         self._joint_msg = JointState()
         self._joint_msg.name = [joint_name or drv.joint_name]
-        self._joint_every = max(1, int(round(drv.control_rate / drv.joint_state_rate)))
-        self._state_every = max(1, int(round(drv.control_rate / drv.state_rate)))
+        self._joint_every = periods_per_publish(drv.control_rate, drv.joint_state_rate)
+        self._state_every = periods_per_publish(drv.control_rate, drv.state_rate)
         self._state_phase = -1             # the phase of the last State published
         self.sender = sender          # realtime: the loop's OutputSender; feedback: None
         # realtime: the loop's ([(effort pub, bytes)], [(pub, bytes)]) of this cycle, which it

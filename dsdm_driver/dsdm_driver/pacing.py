@@ -29,6 +29,12 @@ _clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespe
 _clock_nanosleep.restype = ctypes.c_int
 
 
+def periods_per_publish(rate_hz: float, publish_hz: float) -> int:
+    """A topic published at publish_hz from a loop at rate_hz: every N-th period (1 at or
+    above the loop's rate); 0 = never (publish_hz <= 0)."""
+    return 0 if publish_hz <= 0.0 else max(1, int(round(rate_hz / publish_hz)))
+
+
 def sleep_until_ns(deadline_ns: int, _ts=_Timespec()) -> None:
     """Sleep until CLOCK_MONOTONIC reaches deadline_ns (time.monotonic_ns() scale)."""
     _ts.tv_sec, _ts.tv_nsec = divmod(deadline_ns, 1_000_000_000)

@@ -35,6 +35,7 @@ from sensor_msgs.msg import JointState
 from .cdr import JointStateCodec
 from .constants import MODE_HIGH_FORCE
 from .joint_topic import JointCommandLayout, JointStateLayout, output_effort_to_motor_torque
+from .pacing import periods_per_publish
 from .ros_io import take_latest
 
 __all__ = ['Ros2ControlIO', 'COMMANDS_QOS', 'STATES_QOS']
@@ -68,7 +69,7 @@ class Ros2ControlIO:
             self._codec = JointStateCodec(self.states.names)
             self._arrays = self.states.new_arrays()
             self._values = [(_NAN, _NAN, _NAN, None)] * len(channels)
-        self._every = max(1, int(round(drv.control_rate / drv.ros2_control_states_rate)))
+        self._every = periods_per_publish(drv.control_rate, drv.ros2_control_states_rate)
         self._cycles = 0
         self.batch = None                  # realtime: the loop's batch (cycle_output.py)
         self.logger = node.get_logger()

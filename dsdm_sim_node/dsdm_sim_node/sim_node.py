@@ -51,6 +51,7 @@ from rclpy.node import Node
 from dsdm_driver import params as P
 from dsdm_driver import ros_params
 from dsdm_driver.qos import CLOCK_QOS, HW_QOS, TRUTH_QOS, writer_qos
+from dsdm_driver.pacing import periods_per_publish
 from dsdm_driver.ros_io import PolledCallbackGroup, flush_publishers, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -178,8 +179,7 @@ class SimJoint:
             callback_group=PolledCallbackGroup(), raw=True)
         self.sent_feedback = self.sent_truth = 0
         # dsdm/sim/truth every `truth_every` samples (sim.truth_rate; 0: none)
-        tr = self.sp.truth_rate
-        self.truth_every = 0 if tr <= 0.0 else max(1, int(round(self.sp.rate / tr)))
+        self.truth_every = periods_per_publish(self.sp.rate, self.sp.truth_rate)
         self._truth_phase = 0
         self.effort = None            # lockstep: the answer to the current sample, once taken
         self.answered = False         # lockstep: an effort has answered one of its samples

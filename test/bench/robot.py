@@ -63,7 +63,7 @@ def node_params(params, node: str) -> list[str]:
     out = []
     for kv in params:
         key = kv.split(':=', 1)[0]
-        section = key.split('.')[-2] if key.count('.') >= 1 else ''
+        section = key.split('.')[-2] if '.' in key else ''
         if section in ('driver', 'sim') and section != node:
             continue
         out += ['-p', kv]
