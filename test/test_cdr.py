@@ -104,6 +104,37 @@ def test_driver_packers_take_their_fields_by_name():
             e.torque_enabled) == (9, 0.0, 0.0, True, False)
 
 
+def test_driver_reads_commands_and_packs_joint_states_as_rclpy_does():
+    """dsdm/command as the driver's raw subscription gets it (cv.unpack_command: the torque,
+    mode and impulse it hands to submit_command, whatever the frame_id), and joint_states
+    (cv.JointStatePacker: NaN position / velocity, not yet estimated, go out as 0)."""
+    from sensor_msgs.msg import JointState
+    rng = random.Random(5)
+    for i in range(50):
+        m = Command(torque=rng.uniform(-1, 1), mode=rng.choice([0, 1, 2, 7]),
+                    expected_impulse=rng.choice([math.nan, rng.uniform(0, 3)]))
+        m.header.stamp.sec, m.header.stamp.nanosec = rng.randrange(0, 2 ** 31), i
+        m.header.frame_id = 'x' * (i % 9)
+        stamp_ns, values = cv.unpack_command(serialize_message(m))
+        assert stamp_ns == cv.stamp_to_ns(m.header.stamp)
+        got = dict(zip(cv.COMMAND.fields, values))
+        assert got['torque'] == m.torque and got['mode'] == m.mode
+        assert _same(got['expected_impulse'], m.expected_impulse)
+    assert cv.unpack_command(b'\x00\x01\x00\x00' + bytes(10)) is None     # cut short
+    c = C.ShiftController(PP, DP)
+    o = c.step(0.0, False)                        # no feedback yet: NaN estimates
+    packer = cv.JointStatePacker('elbow')
+    for k in range(2):
+        js = deserialize_message(packer.pack(o, 5 * 10 ** 9 + k), JointState)
+        assert js.name == ['elbow'] and cv.stamp_to_ns(js.header.stamp) == 5 * 10 ** 9 + k
+        want_q = o.output_position if o.output_position == o.output_position else 0.0
+        want_w = o.output_velocity if o.output_velocity == o.output_velocity else 0.0
+        assert list(js.position) == [want_q] and list(js.velocity) == [want_w]
+        assert list(js.effort) == [o.output_torque]
+        c.set_feedback(1e-3, 0.2, 10.0, 0.1, -3.0, False, False, True, 1)
+        o = c.step(1e-3, True)
+
+
 def test_sim_packers_match_the_messages():
     core = SimCore(PP, SP)
     core.step((0, 0.01, 0.0, False, True))

@@ -1,6 +1,6 @@
 """The one CDR codec of the 1 kHz messages, its layouts derived from the generated message types.
 
-On the 1 kHz path (ActuatorFeedback, ActuatorEffort, State, SimTruth, Clock) messages travel as
+On the 1 kHz path (ActuatorFeedback, ActuatorEffort, State, SimTruth, Clock, Command) messages travel as
 CDR bytes: `Publisher.publish(bytes)` and raw subscriptions move them as they are, and one
 `struct` call packs or unpacks a message. Filling a generated rclpy message field by field and
 converting it to C costs far more per message (`make bench` measures both: "CDR codec").
@@ -21,7 +21,7 @@ from __future__ import annotations
 import struct
 
 __all__ = ['Codec', 'JointStateCodec', 'NS_PER_S', 'ENCAPSULATION_LE', 'FEEDBACK', 'EFFORT', 'STATE', 'TRUTH',
-           'CLOCK']
+           'CLOCK', 'COMMAND']
 
 NS_PER_S = 1_000_000_000
 ENCAPSULATION_LE = b'\x00\x01\x00\x00'       # CDR_LE, options 0
@@ -160,13 +160,13 @@ class Codec:
 
 # The codecs of the 1 kHz topics (importing the generated classes does not import rclpy).
 def _codecs():
-    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth, State
+    from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, Command, SimTruth, State
     from rosgraph_msgs.msg import Clock
     return (Codec(ActuatorFeedback), Codec(ActuatorEffort), Codec(State), Codec(SimTruth),
-            Codec(Clock))
+            Codec(Clock), Codec(Command))
 
 
-FEEDBACK, EFFORT, STATE, TRUTH, CLOCK = _codecs()
+FEEDBACK, EFFORT, STATE, TRUTH, CLOCK, COMMAND = _codecs()
 
 
 class JointStateCodec:

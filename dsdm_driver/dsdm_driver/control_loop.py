@@ -175,19 +175,28 @@ class ControlLoop:
         batch, poll_sim_time = self._batch, self.node.poll_sim_time
         self._apply_realtime_scheduling()
         lock = self.phase = PhaseLock(self.drv.control_rate)
-        waiter = Waiter(self.node.context, [ch.fb_sub for ch in chans], self.guard)
+        fb_subs = [ch.fb_sub for ch in chans]
+        waiter = Waiter(self.node.context, fb_subs, self.guard)
+        # what the next wait is on: after a cycle with every sample, only the subscription
+        # of the joint whose sample came last (the drives send in the same order each
+        # period, so one wake-up per cycle instead of one per arrival); while samples are
+        # missing, the subscriptions of those joints
+        watch = fb_subs
         lock.start(mono_ns())
         while self._running:
             wait_ns = lock.timeout_ns(mono_ns())
             if wait_ns:
-                waiter.wait(wait_ns)
+                waiter.wait(wait_ns, watch)
             if not self._running:
                 break
             poll_sim_time()
             complete = True
+            last = None
             for ch in chans:
                 got, n = take_latest(ch.fb_sub)
                 if got is not None:
+                    if ch.pending is None:
+                        last = ch.fb_sub
                     ch.pending, ch.pending_n = got, ch.pending_n + n
                 elif ch.pending is None:
                     complete = False
@@ -197,7 +206,9 @@ class ControlLoop:
                 # woken by a service request, a transition or some joints' samples, not every
                 # joint's: serve the requests and wait on for the rest
                 self._service_requests(t)
+                watch = [ch.fb_sub for ch in chans if ch.pending is None]
                 continue
+            watch = [last] if complete and last is not None and len(chans) > 1 else fb_subs
             fresh = min(ch.pending_n for ch in chans) if complete else 0
             missed = lock.cycle(start_ns, fresh)
             period = lock.last_period if lock.last_period == lock.last_period else 0.0

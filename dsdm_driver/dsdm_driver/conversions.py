@@ -11,14 +11,14 @@ from __future__ import annotations
 
 from operator import attrgetter
 
-from .cdr import EFFORT, FEEDBACK, NS_PER_S, STATE, Codec
+from .cdr import COMMAND, EFFORT, FEEDBACK, NS_PER_S, STATE, Codec, JointStateCodec
 from .controller import ControllerOutput, ShiftController
 from .counters import Counters
 
 __all__ = ['EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource', 'stamp_to_ns',
            'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback', 'feedback_to_controller',
-           'command_to_controller', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
-           'fill_joint_state', 'feedback_drive',
+           'command_to_controller', 'unpack_command', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
+           'JointStatePacker', 'feedback_drive',
            'feedback_effort_sequence']
 
 class LoopFigures:
@@ -108,10 +108,22 @@ def feedback_to_controller(ctrl: ShiftController, t: float, fb) -> int:
                              v[_FB_EFFORT])
 
 
-def command_to_controller(ctrl: ShiftController, t_now: float, t_effect: float, msg) -> int:
-    """dsdm_msgs/Command -> ShiftController.submit_command; t_effect = its stamp on the
-    controller clock (NaN: apply now)."""
-    return ctrl.submit_command(t_now, t_effect, msg.torque, msg.mode, msg.expected_impulse)
+_CMD = {name: i for i, name in enumerate(COMMAND.fields)}
+_CMD_TORQUE, _CMD_MODE, _CMD_IMPULSE = (_CMD[n] for n in ('torque', 'mode', 'expected_impulse'))
+
+
+def unpack_command(data: bytes):
+    """Serialized dsdm_msgs/Command -> (stamp_ns, values in COMMAND.fields order), whatever
+    its frame_id; None if it is not little-endian CDR or is too short."""
+    got = COMMAND.unpack(data)
+    return None if got is None else (got[0], got[1])
+
+
+def command_to_controller(ctrl: ShiftController, t_now: float, t_effect: float, cmd) -> int:
+    """unpack_command() values -> ShiftController.submit_command; t_effect = its stamp on
+    the controller clock (NaN: apply now)."""
+    v = cmd[1]
+    return ctrl.submit_command(t_now, t_effect, v[_CMD_TORQUE], v[_CMD_MODE], v[_CMD_IMPULSE])
 
 
 def pack_effort(out: ControllerOutput, stamp_ns: int) -> bytes:
@@ -148,12 +160,20 @@ def pack_state(src: StateSource, stamp_ns: int) -> bytes:
     return STATE.pack(stamp_ns, _STATE_VALUES(src), _fault_text(src.out.fault))
 
 
-def fill_joint_state(msg, out: ControllerOutput, stamp_ns: int) -> None:
-    """ControllerOutput -> sensor_msgs/JointState of the output joint (name set once)."""
-    set_stamp_ns(msg.header.stamp, stamp_ns)
-    q = out.output_position
-    msg.position = [q if q == q else 0.0]
-    w = out.output_velocity
-    msg.velocity = [w if w == w else 0.0]
-    msg.effort = [out.output_torque]
+class JointStatePacker:
+    """ControllerOutput -> serialized sensor_msgs/JointState of the output joint (its name
+    packed once, cdr.JointStateCodec): position and velocity NaN (not yet estimated) go out
+    as 0, the torque as it is."""
 
+    __slots__ = ('_codec', '_pos', '_vel', '_eff')
+
+    def __init__(self, joint_name: str):
+        self._codec = JointStateCodec([joint_name])
+        self._pos, self._vel, self._eff = [0.0], [0.0], [0.0]
+
+    def pack(self, out: ControllerOutput, stamp_ns: int) -> bytes:
+        q, w = out.output_position, out.output_velocity
+        self._pos[0] = q if q == q else 0.0
+        self._vel[0] = w if w == w else 0.0
+        self._eff[0] = out.output_torque
+        return self._codec.pack(stamp_ns, self._pos, self._vel, self._eff)

@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import threading
 
-from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
-
 from . import conversions as cv
 from .pacing import periods_per_publish
 
@@ -33,8 +30,7 @@ class CycleOutput:
         self.failsafe_sent = threading.Event()   # set when an effort with torque off went out
         self._effort_bytes = cv.pack_failsafe_effort(0, 0)   # re-sent as is to a duplicate
         self.last_seq = 0
-        self._joint_msg = JointState()
-        self._joint_msg.name = [joint_name or drv.joint_name]
+        self._joint_state = cv.JointStatePacker(joint_name or drv.joint_name)
         self._joint_every = periods_per_publish(drv.control_rate, drv.joint_state_rate)
         self._state_every = periods_per_publish(drv.control_rate, drv.state_rate)
         self._state_phase = -1             # the phase of the last State published
@@ -60,25 +56,25 @@ class CycleOutput:
                 out.phase != self._state_phase:
             sb = cv.pack_state(self._source, state_stamp_ns)
             self._state_phase = out.phase
-        joint = self.cycles % self._joint_every == 0
-        if joint:
-            cv.fill_joint_state(self._joint_msg, out, state_stamp_ns)
+        jb = None
+        if self._joint_every and self.cycles % self._joint_every == 0:
+            jb = self._joint_state.pack(out, state_stamp_ns)
         batch = self.batch
         if batch is not None:
             batch[0].append((self.effort_pub, eb))
             others = batch[1]
             if sb is not None:
                 others.append((self.state_pub, sb))
-            if joint:   # serialized here: the message object is reused next time
-                others.append((self.joint_pub, serialize_message(self._joint_msg)))
+            if jb is not None:
+                others.append((self.joint_pub, jb))
         else:
             self.effort_pub.publish(eb)
             self.sent_effort += 1
             if sb is not None:
                 self.state_pub.publish(sb)
                 self.sent_state += 1
-            if joint:
-                self.joint_pub.publish(self._joint_msg)
+            if jb is not None:
+                self.joint_pub.publish(jb)
         if not out.torque_enabled:
             self.failsafe_sent.set()
 

@@ -89,8 +89,10 @@ class _AppSide:
         self._state_realtime = False
         self.state_pub = node.create_publisher(State, self._state_topic, writer_qos(STATE_QOS))
         self.joint_pub = node.create_publisher(JointState, pre + 'joint_states', 10)
+        # raw: the loop decodes the CDR itself (cdr.COMMAND), and an empty take creates no
+        # message
         self.cmd_sub = node.create_subscription(Command, pre + 'dsdm/command', lambda m: None,
-                                                COMMAND_QOS, callback_group=polled)
+                                                COMMAND_QOS, callback_group=polled, raw=True)
         self.torque_enabled = True         # ~/enable while no loop runs (the loop owns it then)
 
     def use_pacing(self, node, realtime: bool) -> None:

@@ -59,6 +59,11 @@ class Handoff:
 
     def take_params(self):
         """The newest posted parameters (once), or None."""
+        if self._params is None:
+            # the loop asks every cycle, and almost always nothing is posted: no lock (one
+            # attribute read is atomic; a set posted meanwhile is taken next cycle, and its
+            # post wakes the loop)
+            return None
         with self._lock:
             params, self._params = self._params, None
         return params
@@ -73,6 +78,8 @@ class Handoff:
 
     def take_requests(self) -> list:
         """Every pending request, oldest first (each to be answered)."""
+        if not self._requests:       # as take_params: no lock while nothing is pending
+            return []
         with self._lock:
             if not self._requests:
                 return []

@@ -115,20 +115,17 @@ class JointChannel:
         """Every queued command to the controller; stamps on the controller clock (realtime:
         the wall-clock stamp minus `offset_s`; feedback pacing, offset None: as they are)."""
         cmds = self._cmds
-        try:
-            if not take_all(self.cmd_sub, cmds):
-                return
-        except Exception:  # noqa: BLE001 - an undecodable command must not stop the loop
-            self.ctrl.counters.rejected_commands += 1
-            if not cmds:
-                return
-        for msg, _info in cmds:
-            st = msg.header.stamp
-            if st.sec == 0 and st.nanosec == 0:
-                t_eff = math.nan                       # unstamped: apply now
-            else:
-                t_eff = cv.stamp_to_seconds(st) - (offset_s or 0.0)
-            cv.command_to_controller(self.ctrl, t, t_eff, msg)
+        if not take_all(self.cmd_sub, cmds):
+            return
+        for data, _info in cmds:
+            cmd = cv.unpack_command(data)
+            if cmd is None:        # not CDR: counted, the loop goes on
+                self.ctrl.counters.rejected_commands += 1
+                continue
+            stamp_ns = cmd[0]
+            # unstamped (0): apply now
+            t_eff = stamp_ns * 1e-9 - (offset_s or 0.0) if stamp_ns else math.nan
+            cv.command_to_controller(self.ctrl, t, t_eff, cmd)
         cmds.clear()
 
     def publish_cycle(self, out, effort_stamp_ns: int, state_stamp_ns: int, period: float,

@@ -30,6 +30,7 @@ import math
 import time
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from .cdr import JointStateCodec
@@ -58,9 +59,11 @@ class Ros2ControlIO:
         self.states = JointStateLayout(self.joints)
         self.sub = self.pub = None
         if drv.ros2_control_commands_topic:
+            # raw: decoded only when a message is there (an empty take of a typed
+            # subscription creates and destroys a message every cycle)
             self.sub = node.create_subscription(JointState, drv.ros2_control_commands_topic,
                                                 lambda m: None, COMMANDS_QOS,
-                                                callback_group=polled)
+                                                callback_group=polled, raw=True)
         if drv.ros2_control_states_topic:
             self.pub = node.create_publisher(JointState, drv.ros2_control_states_topic,
                                              STATES_QOS)
@@ -95,10 +98,17 @@ class Ros2ControlIO:
         msg, _n = take_latest(self.sub)
         if msg is None:
             return
-        msg = msg[0]
         self.received += 1
         self.last_rx = time.monotonic()
-        got, reason = self.commands.try_decode(msg.name, msg.position, msg.velocity, msg.effort)
+        try:
+            msg = deserialize_message(msg[0], JointState)
+        except Exception as e:  # noqa: BLE001 - undecodable bytes: rejected, the loop goes on
+            msg, reason = None, f'not a sensor_msgs/JointState ({type(e).__name__})'
+        if msg is not None:
+            got, reason = self.commands.try_decode(msg.name, msg.position, msg.velocity,
+                                                   msg.effort)
+        else:
+            got = None
         if got is None:
             self.rejected += 1
             self._reason = reason

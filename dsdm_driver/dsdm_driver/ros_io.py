@@ -134,17 +134,17 @@ class Waiter:
         self._ws = _rclpy.WaitSet(len(self._subs), 1 if guard else 0, 0, 0, 0, 0,
                                   context.handle)
 
-    def wait(self, timeout_ns: int) -> None:
-        """Until a subscription is ready, the guard fires or the timeout (the caller takes
-        what is there: no list of ready entities is built per wait)."""
+    def wait(self, timeout_ns: int, subs=None) -> None:
+        """Until a subscription (of `subs`, a subset of the constructor's; None: all) is
+        ready, the guard fires or the timeout (the caller takes what is there: no list of
+        ready entities is built per wait)."""
         ws = self._ws
         ws.clear_entities()
-        for s in self._subs:
+        for s in (self._subs if subs is None else subs):
             ws.add_subscription(s.handle)
         if self._guard is not None:
             ws.add_guard_condition(self._guard.handle)
         ws.wait(timeout_ns)
-
 
 
 class SignalStop:
@@ -197,7 +197,9 @@ def name_os_thread(name: bytes) -> None:
 class _SerializedMessage(ctypes.Structure):
     """rcl_serialized_message_t (rcutils_uint8_array_t): buffer, length, capacity, allocator
     (rcutils_allocator_t: allocate, deallocate, reallocate, zero_allocate, state)."""
-    _fields_ = [('buffer', ctypes.c_void_p), ('buffer_length', ctypes.c_size_t),
+    # buffer as char*: a bytes object is assigned as it is (no cast per message; the
+    # structure keeps it alive until the next assignment)
+    _fields_ = [('buffer', ctypes.c_char_p), ('buffer_length', ctypes.c_size_t),
                 ('buffer_capacity', ctypes.c_size_t), ('allocator', ctypes.c_void_p * 5)]
 
 
@@ -223,13 +225,19 @@ def _make_gil_free_publish():
     fn.argtypes = [ctypes.c_void_p, ctypes.POINTER(_SerializedMessage), ctypes.c_void_p]
     fn.restype = ctypes.c_int32
     msg = _SerializedMessage()           # one per sender thread (only that thread calls this)
+    msg_ref = ctypes.pointer(msg)
+    handles = {}                         # publisher -> its rcl_publisher_t*, looked up once
 
     def publish(pub, data) -> bool:
-        if not isinstance(data, bytes):
+        """Under pub.handle's guard (the caller's): the pointer is the live publisher's."""
+        if data.__class__ is not bytes:
             return False
-        msg.buffer = ctypes.cast(ctypes.c_char_p(data), ctypes.c_void_p)
+        ptr = handles.get(pub)
+        if ptr is None:
+            ptr = handles[pub] = ctypes.c_void_p(pub.handle.pointer)
+        msg.buffer = data
         msg.buffer_length = msg.buffer_capacity = len(data)
-        if fn(pub.handle.pointer, ctypes.byref(msg), None) != 0:
+        if fn(ptr, msg_ref, None) != 0:
             if reset is not None:
                 reset()
             return False
@@ -334,6 +342,7 @@ class OutputSender:
         if self._thread_setup is not None:
             self._thread_setup()
         cv, q = self._cv, self._queue
+        items = []
         while True:
             with cv:
                 while not self._efforts and not q and self._run:
@@ -341,14 +350,24 @@ class OutputSender:
                 efforts = None
                 if self._efforts:
                     efforts, self._efforts = self._efforts, {}
-                item = q.popleft() if q else None
-            if efforts is None and item is None:
+                items.extend(q)          # the whole cycle's messages in one locked step
+                q.clear()
+            if efforts is None and not items:
                 return                      # stopped and drained
             if efforts is not None:
                 for pub, effort in efforts.items():
                     self._publish(pub, effort)
-            if item is not None:
-                self._publish(*item)
+            for pub, data in items:
+                self._publish(pub, data)
+                if self._efforts:        # a newer cycle's efforts go before older messages
+                    self._send_efforts()
+            items.clear()
+
+    def _send_efforts(self) -> None:
+        with self._cv:
+            efforts, self._efforts = self._efforts, {}
+        for pub, effort in efforts.items():
+            self._publish(pub, effort)
 
     def stop(self, timeout: float = 2.0) -> bool:
         """Send what is pending, then end the thread; False if a publish is still blocked."""
