@@ -305,3 +305,70 @@ def test_a_typo_in_a_joint_key_refuses_to_configure_naming_it(procs, namespace, 
     assert r.returncode == 2, out
     assert 'cannot configure' in out and all(w in out for w in words), out
     assert 'Traceback' not in out, out
+
+
+def test_three_joints_in_realtime_take_their_commands_and_wake_once_per_cycle(
+        procs, namespace, tmp_path, ros):
+    """Realtime pacing, nothing timed: the robot (elbow r1 30) against the realtime sim. Each
+    joint takes its own dsdm/command (the driver reads them raw, cdr.COMMAND): the torque and
+    mode reach that joint's controller only (State.torque_commanded, mode_commanded); no joint
+    faults; and the loop waits about once per cycle for the three samples (/diagnostics
+    loop_wakeups: the wait is on the joint whose sample came last; 1.84 per cycle on this
+    machine when every arrival woke it)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from dsdm_driver import constants as K
+    from dsdm_driver.qos import COMMAND_QOS, STATE_QOS
+    from dsdm_msgs.msg import Command, State
+    from rclpy.qos import QoSProfile
+    from tools.probe import Probe
+    robot = tmp_path / 'robot_rt.yaml'
+    robot.write_text(f'/**:\n  ros__parameters:\n    actuators: [{", ".join(JOINTS)}]\n'
+                     f'    elbow:\n      plant:\n        r1: {ELBOW_R1}\n')
+    topics = {j: (State, f'{j}/dsdm/state', STATE_QOS) for j in JOINTS}
+    topics['diagnostics'] = (DiagnosticArray, '/diagnostics', QoSProfile(depth=10))
+    probe = Probe(namespace, topics, clock_topic='shoulder', node_name='robot_probe_rt')
+    pubs = {j: probe.node.create_publisher(Command, f'{j}/dsdm/command', COMMAND_QOS)
+            for j in JOINTS}
+    # (torque [N*m at the mode's motor], mode): each joint its own
+    want = {'shoulder': (0.001, K.MODE_HIGH_SPEED), 'elbow': (0.002, K.MODE_HIGH_SPEED),
+            'wrist': (0.003, K.MODE_HIGH_FORCE)}
+    common = ['--ros-args', '-r', f'__ns:={namespace}', '--params-file', str(robot)]
+    try:
+        procs.start([executable('dsdm_sim_node', 'node'), '--duration', '30', *common,
+                     '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0'],
+                    name='robot_rt_sim')
+        drv = procs.start([executable('dsdm_driver', 'node'), *common,
+                           '-p', 'driver.pacing:=realtime',
+                           '-p', 'driver.auto_downshift_on_contact:=false'],
+                          name='robot_rt_driver')
+
+        def commanded():
+            for j, (torque, mode) in want.items():
+                m = Command(torque=torque, mode=mode)          # unstamped: applied now
+                pubs[j].publish(m)
+            return all(probe.count(j) and
+                       (probe.last(j)[0].torque_commanded,
+                        probe.last(j)[0].mode_commanded) == want[j] for j in JOINTS)
+        wait_for(commanded, 60, what="each joint's own command in its State", interval=0.02)
+        n0 = probe.count('diagnostics')
+
+        def driver_status(start):
+            found = [m for m in probe.messages('diagnostics', start)
+                     if any('DSDM driver' in s.name for s in m.status)]
+            return found[-1] if found else None
+        wait_for(lambda: probe.count('diagnostics') >= n0 + 3 and driver_status(n0 + 2), 30,
+                 what="two more of the driver's diagnostics")
+        last = {j: probe.last(j)[0] for j in JOINTS}
+        diag = driver_status(n0)
+    finally:
+        probe.close()
+    for j in JOINTS:
+        assert last[j].phase != K.PHASE_FAULT and last[j].fault_code == K.FAULT_NONE, \
+            (j, last[j].fault, procs.log(drv)[-2000:])
+    status = {s.name.rsplit(' ', 1)[-1]: {kv.key: kv.value for kv in s.values}
+              for s in diag.status if f'{namespace}/' in s.name and 'DSDM driver' in s.name}
+    assert set(status) == set(JOINTS), [s.name for s in diag.status]
+    for j, kv in status.items():
+        cycles, wakeups = int(kv['cycles']), int(kv['loop_wakeups'])
+        assert cycles > 1000, (j, kv)
+        assert wakeups <= 1.5 * cycles, (j, cycles, wakeups)

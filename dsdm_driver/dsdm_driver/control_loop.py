@@ -187,6 +187,7 @@ class ControlLoop:
             wait_ns = lock.timeout_ns(mono_ns())
             if wait_ns:
                 waiter.wait(wait_ns, watch)
+                lock.wakeups += 1
             if not self._running:
                 break
             poll_sim_time()

@@ -67,6 +67,9 @@ class DiagnosticsWindow:
             v.update({'cycles_without_sample': phase.fresh[0],
                       'cycles_with_one_sample': phase.fresh[1],
                       'cycles_with_several_samples': phase.fresh[2],
+                      # waits for samples since start: ~1 per cycle (one wake-up per
+                      # period, every joint's sample there), more when they come apart
+                      'loop_wakeups': phase.wakeups,
                       # [s] the longest wait for the drive's next sample: what feedback_timeout
                       # must cover on this machine (README, "Timeouts")
                       'feedback_gap_max': gap,

@@ -159,6 +159,7 @@ class PhaseLock:
         self.last_sample_ns = 0       # the last cycle that had a fresh sample
         self.gap_max_ns = 0           # longest time between cycles with a fresh sample
         self.window_gap_max_ns = 0    # the same since take_window_gap_max()
+        self.wakeups = 0              # waits the loop made (several joints: ~1 per cycle)
 
     def start(self, now_ns: int) -> None:
         self.deadline_ns = now_ns + self.period_ns
