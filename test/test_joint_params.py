@@ -96,3 +96,25 @@ def test_a_robot_file_with_node_sections(tmp_path):
     with pytest.raises(P.ParameterError) as e:
         P.SCHEMA.load_joints(str(bad), SECTIONS, node_fqn='/arm/dsdm_driver')
     assert "section '/arm/dsdm_driver'" in str(e.value) and 'elbw.plant.r1' in str(e.value)
+
+
+def test_the_shipped_robot_file_configures_the_driver_and_the_sim():
+    """config/dsdm_robot.yaml over the prototype file (the nodes' params_file), as each node
+    reads it through its section /**: three joints, the elbow's own ratio in both the model
+    and the plant, and the robot's rates (State at 100 Hz, no ground truth)."""
+    import pathlib
+    from dsdm_sim_node import sim_params as SP
+    path = str(pathlib.Path(__file__).resolve().parents[1] / 'config' / 'dsdm_robot.yaml')
+    for fqn, schema, sections, loop_keys in (
+            ('/arm/dsdm_driver', P.SCHEMA, SECTIONS, P.LOOP_KEYS),
+            ('/arm/dsdm_sim', SP.SCHEMA, SP.SECTIONS, SP.SIM_LOOP_KEYS)):
+        flat = dict(BASE, **P.read_parameter_file(path, fqn))
+        acts = P.check_actuator_names(flat[P.ACTUATORS_KEY])
+        assert acts == ('shoulder', 'elbow', 'wrist')
+        got = P.joint_parameter_sets(schema, flat, sections, acts, loop_keys, {})
+        assert [got[j]['plant.r1'] for j in acts] == [BASE['plant.r1'], 30.0, BASE['plant.r1']]
+        if schema is P.SCHEMA:
+            assert {got[j]['driver.state_rate'] for j in acts} == {100.0}
+            assert P.driver_params(got['elbow']).state_rate == 100.0
+        else:
+            assert {SP.sim_params(got[j]).truth_rate for j in acts} == {0.0}

@@ -115,8 +115,13 @@ class JointChannel:
         """Every queued command to the controller; stamps on the controller clock (realtime:
         the wall-clock stamp minus `offset_s`; feedback pacing, offset None: as they are)."""
         cmds = self._cmds
-        if not take_all(self.cmd_sub, cmds):
-            return
+        try:
+            if not take_all(self.cmd_sub, cmds):
+                return
+        except Exception:  # noqa: BLE001 - a failed take must not stop the loop: counted
+            self.ctrl.counters.rejected_commands += 1
+            if not cmds:
+                return
         for data, _info in cmds:
             cmd = cv.unpack_command(data)
             if cmd is None:        # not CDR: counted, the loop goes on
