@@ -20,7 +20,8 @@ and jittery: absolute numbers are noise, ratios are the result):
   5. a robot (robot.py): 1, 3 and 6 joints in one driver + one sim process (CPU, driver CPU
      per joint-cycle, each joint's rate and late periods vs a C loop of the same run) against
      1, 3 and 6 namespaced driver + sim pairs, and the C floor (c_floor.c: the same take +
-     publish per cycle in C with rcl)
+     publish per cycle in C with rcl); then 3 joints again at the rates config/dsdm_robot.yaml
+     gives a robot (robot_file_rates: dsdm/state at 100 Hz, no sim truth)
   6. feedback watchdog: the realtime sim SIGKILLed repeatedly (watchdog.py): fail-safe effort
      after the last feedback, vs feedback_timeout + 5 ms (the parameter file's default)
   7. the CDR codec of the 1 kHz messages (cdr.py) vs filling a generated message and
@@ -223,6 +224,11 @@ def main(argv=None) -> int:
          f'joint, and the C floor ({5 if q else 10} s each)')
     res['robot'] = robot_bench.run_robot_bench((1, 3, 6), 5.0 if q else 10.0, logdir)
     res['scaling'] = res['robot']['pairs']
+    # the same 3 joints at the rates config/dsdm_robot.yaml gives a robot (state 100 Hz, ...)
+    rates = robot_bench.robot_file_rates()
+    res['robot_rates'] = robot_bench.run_robot_bench((3,), 5.0 if q else 10.0, logdir, False,
+                                                     rates)
+    res['robot_rates']['params'] = rates
     kills = 3 if q else 10
     step(f'6/7 feedback watchdog: the realtime sim killed {kills} times (the default '
          'feedback_timeout)')
@@ -330,17 +336,20 @@ def main(argv=None) -> int:
     rows.append(('  driver-measured silence p50 / max [ms]; spurious trips',
                  f"{_f(1e3 * wd['silence_p50_s'])} / {_f(1e3 * wd['silence_max_s'])}; "
                  f"{wd['spurious_faults_before_kill']}", '', '', ''))
-    for s in res['robot']['shared']:
+    robot_runs = [(s, res['robot'], '') for s in res['robot']['shared']]
+    robot_runs += [(s, res['robot_rates'], ', robot rates') for s in
+                   res.get('robot_rates', {}).get('shared', [])]
+    for s, run, how in robot_runs:
         n = s['joints']
-        floor = next((f for f in res['robot']['c_floor'] if f.get('joints') == n), {})
-        rows.append((f"{n} joint(s) in one driver + one sim: CPU [core], driver us/joint-cycle",
+        floor = next((f for f in run['c_floor'] if f.get('joints') == n), {})
+        rows.append((f"{n} joint(s){how} in one driver + one sim: CPU [core], driver us/joint-cycle",
                      f"{_f(s['total_cpu_fraction'], '{:.2f}')} (driver "
                      f"{_f(s['driver_cpu_fraction'], '{:.2f}')}), "
                      f"{_f(s['driver_cpu_per_joint_cycle_us'], '{:.0f}')}",
                      f"C floor {_f(floor.get('cpu_per_joint_cycle_us'), '{:.0f}')} us",
                      f"{_f(s['driver_cpu_per_joint_cycle_us'] / floor['cpu_per_joint_cycle_us'], '{:.2f}')}x"
                      if floor.get('cpu_per_joint_cycle_us') else '', '<= 1 core (3)'))
-        rows.append((f"  {n} joint(s): lowest joint rate [Hz], late periods [%]",
+        rows.append((f"  {n} joint(s){how}: lowest joint rate [Hz], late periods [%]",
                      f"{_f(s['rate_hz_min'])}, {_f(100 * s['late_fraction_max'], '{:.2f}')}",
                      f"C loop {_f(100 * s['baseline_late_fraction'], '{:.2f}')} %",
                      f"{_f(s['late_ratio_to_c'], '{:.2f}')}x", '>= 990, <= 2x C'))

@@ -33,7 +33,7 @@ from tools import processes as P
 from . import c_floor
 from .driver import _compile_baseline
 
-__all__ = ['run_shared', 'run_c_floor', 'run_robot_bench', 'joint_names']
+__all__ = ['run_shared', 'run_c_floor', 'run_robot_bench', 'joint_names', 'robot_file_rates']
 
 ODD_R1 = 30.0          # [-] HS ratio of every second joint: a robot of different joints
 
@@ -48,6 +48,14 @@ def _ratio_args(joints) -> list[str]:
         if i % 2:
             out += ['-p', f'{j}.plant.r1:={ODD_R1}']
     return out
+
+
+def robot_file_rates() -> list[str]:
+    """The rates config/dsdm_robot.yaml gives a robot (driver.state_rate, sim.truth_rate), as
+    KEY:=VALUE for run_shared: the bench's robot at the shipped file's rates."""
+    from dsdm_driver import params as P
+    flat = P.read_parameter_file(P.config_file('dsdm_robot.yaml'), '/bench/node')
+    return [f'{k}:={float(flat[k])!r}' for k in ('driver.state_rate', 'sim.truth_rate')]
 
 
 def _f(kv, key):
