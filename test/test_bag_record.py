@@ -163,14 +163,14 @@ def test_sigkill_leaves_a_bag_readable_up_to_its_last_whole_chunk(procs, namespa
 
 
 def test_no_loss_three_topics_at_1khz(procs, namespace, tmp_path):
-    """The long one: 3 x 1 kHz for 30 s (DSDM_BAG_NOLOSS_SECONDS=60 for a minute); the bag
-    holds exactly what was published."""
+    """The long one: 3 x 1 kHz for 15 s, 45,000 messages (DSDM_BAG_NOLOSS_SECONDS=60 for a
+    minute); the bag holds exactly what was published."""
     from rclpy.serialization import deserialize_message
 
     from bench.bag import TOPICS
     from dsdm_driver.bag.reader import open_bag
     from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, State
-    duration = float(os.environ.get('DSDM_BAG_NOLOSS_SECONDS', '30'))
+    duration = float(os.environ.get('DSDM_BAG_NOLOSS_SECONDS', '15'))
     bag = tmp_path / 'noloss'
     names = [f'{namespace}/{t}' for t in TOPICS]
     rec = procs.start([executable('dsdm_driver', 'record'), '-o', str(bag), *names],

@@ -178,7 +178,10 @@ def test_driver_restart_while_moving_comes_up_disabled_with_the_brake_engaged(pa
     disabled: it comes up with the torque off (fail-safe efforts, brake engaged) and stays so;
     ~/enable true then takes over in HIGH_FORCE."""
     from std_srvs.srv import SetBool
-    end = T0 + 4.0
+    # the sim is stopped by Ctrl-C once past HF (below): its --duration only has to outlast
+    # the test. (4 s of sim time ran out on a slow host while the new driver started and the
+    # enable call went through: the lockstep sim runs fast once a driver answers.)
+    end = T0 + 120.0
     pair = pair_factory('free_motion', duration=end, sim_params=('sim.lockstep_timeout:=0.05',
                                                                    'sim.effort_timeout:=0.1'))
     pair.start(constant(0.003, HS, T0, end))

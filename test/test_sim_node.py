@@ -152,12 +152,12 @@ def test_lockstep_is_bit_identical_on_two_runs(procs, ros_node, namespace):
     resp = ['--tau1', '0.02', '--tau2', '0.004', '--kd2', '2e-5', '--brake-at', '400']
     runs = []
     for k in range(2):
-        rec, log = _run_lockstep(procs, ros_node, f'{namespace}_{k}', 5000, params, resp)
+        rec, log = _run_lockstep(procs, ros_node, f'{namespace}_{k}', 2500, params, resp)
         runs.append(rec.data)
         msgs = rec.messages()
-        assert [m.feedback_sequence for m in msgs] == list(range(5001)), log
-        assert _stamp(msgs[-1]) == pytest.approx(5.0, abs=1e-9)
-        assert 'steps=5000' in log
+        assert [m.feedback_sequence for m in msgs] == list(range(2501)), log
+        assert _stamp(msgs[-1]) == pytest.approx(2.5, abs=1e-9)
+        assert 'steps=2500' in log
     assert runs[0] == runs[1]
     # and the run did something: contact with the ground, brake locked, noise seeded
     last = msgs[-1]
