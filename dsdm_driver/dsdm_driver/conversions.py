@@ -15,10 +15,10 @@ from .cdr import COMMAND, EFFORT, FEEDBACK, NS_PER_S, STATE, Codec, JointStateCo
 from .controller import ControllerOutput, ShiftController
 from .counters import Counters
 
-__all__ = ['EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource', 'stamp_to_ns',
-           'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback', 'feedback_to_controller',
-           'command_to_controller', 'unpack_command', 'pack_effort', 'pack_failsafe_effort', 'pack_state',
-           'JointStatePacker', 'feedback_drive',
+__all__ = ['COMMAND', 'EFFORT', 'FEEDBACK', 'STATE', 'LoopFigures', 'StateSource',
+           'stamp_to_ns', 'stamp_to_seconds', 'set_stamp_ns', 'unpack_feedback',
+           'feedback_to_controller', 'unpack_command', 'command_to_controller', 'pack_effort',
+           'pack_failsafe_effort', 'pack_state', 'JointStatePacker', 'feedback_drive',
            'feedback_effort_sequence']
 
 class LoopFigures:

@@ -347,16 +347,11 @@ class OutputSender:
             with cv:
                 while not self._efforts and not q and self._run:
                     cv.wait()
-                efforts = None
-                if self._efforts:
-                    efforts, self._efforts = self._efforts, {}
+                if not self._efforts and not q:
+                    return                      # stopped and drained
                 items.extend(q)          # the whole cycle's messages in one locked step
                 q.clear()
-            if efforts is None and not items:
-                return                      # stopped and drained
-            if efforts is not None:
-                for pub, effort in efforts.items():
-                    self._publish(pub, effort)
+            self._send_efforts()
             for pub, data in items:
                 self._publish(pub, data)
                 if self._efforts:        # a newer cycle's efforts go before older messages
@@ -364,6 +359,7 @@ class OutputSender:
             items.clear()
 
     def _send_efforts(self) -> None:
+        """Every effort slot's newest effort (latest-wins per effort publisher)."""
         with self._cv:
             efforts, self._efforts = self._efforts, {}
         for pub, effort in efforts.items():
