@@ -1,7 +1,7 @@
 """The one CDR codec of the 1 kHz messages, its layouts derived from the generated message types.
 
-On the 1 kHz path (ActuatorFeedback, ActuatorEffort, State, SimTruth, Clock, Command) messages travel as
-CDR bytes: `Publisher.publish(bytes)` and raw subscriptions move them as they are, and one
+On the 1 kHz path (ActuatorFeedback, ActuatorEffort, State, SimTruth, Clock, Command) messages
+travel as CDR bytes: `Publisher.publish(bytes)` and raw subscriptions move them as they are, and one
 `struct` call packs or unpacks a message. Filling a generated rclpy message field by field and
 converting it to C costs far more per message (`make bench` measures both: "CDR codec").
 

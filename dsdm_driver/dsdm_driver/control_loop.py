@@ -182,6 +182,7 @@ class ControlLoop:
         # period, so one wake-up per cycle instead of one per arrival); while samples are
         # missing, the subscriptions of those joints
         watch = fb_subs
+        alone = [[sub] for sub in fb_subs] if len(chans) > 1 else None   # built once
         lock.start(mono_ns())
         while self._running:
             wait_ns = lock.timeout_ns(mono_ns())
@@ -192,12 +193,12 @@ class ControlLoop:
                 break
             poll_sim_time()
             complete = True
-            last = None
-            for ch in chans:
+            last = -1
+            for i, ch in enumerate(chans):
                 got, n = take_latest(ch.fb_sub)
                 if got is not None:
                     if ch.pending is None:
-                        last = ch.fb_sub
+                        last = i
                     ch.pending, ch.pending_n = got, ch.pending_n + n
                 elif ch.pending is None:
                     complete = False
@@ -209,7 +210,7 @@ class ControlLoop:
                 self._service_requests(t)
                 watch = [ch.fb_sub for ch in chans if ch.pending is None]
                 continue
-            watch = [last] if complete and last is not None and len(chans) > 1 else fb_subs
+            watch = alone[last] if complete and last >= 0 and alone else fb_subs
             fresh = min(ch.pending_n for ch in chans) if complete else 0
             missed = lock.cycle(start_ns, fresh)
             period = lock.last_period if lock.last_period == lock.last_period else 0.0

@@ -57,7 +57,7 @@ class CycleOutput:
             sb = cv.pack_state(self._source, state_stamp_ns)
             self._state_phase = out.phase
         jb = None
-        if self._joint_every and self.cycles % self._joint_every == 0:
+        if self.cycles % self._joint_every == 0:
             jb = self._joint_state.pack(out, state_stamp_ns)
         batch = self.batch
         if batch is not None:
