@@ -15,7 +15,7 @@ TESTS ?= test
 REALTIME ?= 0
 SCENARIO ?=
 
-.PHONY: help setup build test demo bench bench-session calibrate clean
+.PHONY: help setup build test demo bench bench-session calibrate calibrate-check clean
 
 help:
 	@echo "make demo           run the main job (sets up the workspace first)"
@@ -23,6 +23,7 @@ help:
 	@echo "make bench          run the benchmarks (runs/bench/results.json)"
 	@echo "make bench-session  the realtime pair for 10 min on a busy machine (runs/bench_session)"
 	@echo "make calibrate      import the prototype's logs, identify config/dsdm_prototype_hw.yaml"
+	@echo "make calibrate-check  leave-one-out: each log validated on a profile identified without it"
 	@echo "make setup          only set up: .venv (pinned wheels), CMake fix, colcon build"
 	@echo "make clean          remove build/, install/, log/ (keeps .venv)"
 	@echo ""
@@ -73,6 +74,14 @@ calibrate: setup
 	  install/dsdm_sim_node/lib/dsdm_sim_node/identify runs/calibration/* \
 	    -o config/dsdm_prototype_hw.yaml --base config/dsdm_prototype.yaml \
 	    --velocity-filter report $(CALIBRATION_SETS) --json runs/calibration/identify.json
+
+# Leave-one-out check of that calibration (dsdm_sim_node/crossvalidate.py): each log validated
+# with the authors' law on a profile identified, as above, from the other logs
+calibrate-check: setup
+	@$(RUN_ENV) && mkdir -p runs && \
+	  install/dsdm_sim_node/lib/dsdm_sim_node/crossvalidate $(LOGS)/*.npy \
+	    --base config/dsdm_prototype.yaml $(CALIBRATION_SETS) --out runs/crossvalidate \
+	    --json runs/crossvalidate/crossvalidate.json
 
 clean:
 	rm -rf build install log

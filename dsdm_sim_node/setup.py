@@ -29,6 +29,7 @@ setup(
             'import_log = dsdm_sim_node.import_log:main',
             'validate = dsdm_sim_node.validate:main',
             'identify = dsdm_sim_node.identify:main',
+            'crossvalidate = dsdm_sim_node.crossvalidate:main',
         ],
     },
 )
