@@ -23,12 +23,12 @@
       r1: 23.2           # [-] set (--set) (base file: 23.0)
       r2: 474.0                 # [-] overall reduction M2 -> output (HF ratio; 474 = 123*52/18*4/3)
       # --- inertias, motor side for M1/M2 (I1, I2) and output side (I_o) ---
-      i1: 3.358e-05      # [kg*m^2] identified (base file: 9.64e-7)
-      i2: 1.558e-05      # [kg*m^2] identified (base file: 9.64e-7)
+      i1: 3.358e-05      # [kg*m^2] identified ± 9e-06 (base file: 9.64e-7)
+      i2: 1.558e-05      # [kg*m^2] identified ± 4.1e-06 (base file: 9.64e-7)
       io: 3.49e-3               # [kg*m^2] output; HS inertia I_o + series(R1^2 I1, R2^2 I2) = 0.004
       # --- viscous damping (not in the seed; chosen so the table's top speeds hold) ---
-      b1: 0.0001552      # [N*m*s/rad] identified (base file: 5.0e-6)
-      b2: 0.000203       # [N*m*s/rad] identified (base file: 3.8e-6)
+      b1: 0.0001552      # [N*m*s/rad] identified ± 0.0001 (base file: 5.0e-6)
+      b2: 0.000203       # [N*m*s/rad] identified ± 3e-05 (base file: 3.8e-6)
       bo: 2.04e-3               # [N*m*s/rad] output port
       # --- motors: linear torque-speed envelope |tau| <= stall*(1 - |w|/no_load) when driving ---
       m1_stall_torque: 0.2416         # [N*m] set (--set) (base file: 0.0869565)
@@ -36,10 +36,10 @@
       m2_stall_torque: 0.1872         # [N*m] set (--set) (base file: 0.0295359)
       m2_no_load_speed: 5000.0         # [rad/s] set (--set) (base file: 530.0)
       # --- dry friction at the rotors, motor side (stick-slip; 0 = none, the seed table) ---
-      m1_coulomb_friction: 0.02518        # [N*m] identified (base file: 0.0)
-      m2_coulomb_friction: 0.02785        # [N*m] identified (base file: 0.0)
-      m1_static_friction: 0.02518        # [N*m] identified (base file: 0.0)
-      m2_static_friction: 0.02785        # [N*m] identified (base file: 0.0)
+      m1_coulomb_friction: 0.02518        # [N*m] identified ± 0.0022 (base file: 0.0)
+      m2_coulomb_friction: 0.02785        # [N*m] identified ± 0.00076 (base file: 0.0)
+      m1_static_friction: 0.02518        # [N*m] identified ± 0.0022 (base file: 0.0)
+      m2_static_friction: 0.02785        # [N*m] identified ± 0.00076 (base file: 0.0)
       # --- drive electrics (sim plant): torque-speed line from V, kt, R instead of the stall /
       #     no-load keys when supply_voltage > 0; current limit |tau| <= kt*i_max when > 0 ---
       m1_supply_voltage: 0.0         # [V] M1 drive supply (0 = line from m1_stall_torque/no_load)

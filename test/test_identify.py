@@ -2,6 +2,7 @@
 the command line's contract. No rclpy needed for the fit (bags are written with our codecs)."""
 import math
 import os
+import re
 import subprocess
 
 import numpy as np
@@ -207,3 +208,39 @@ def test_velocity_filter_of_a_record():
                    np.zeros(n), np.zeros(n, bool), np.ones(n, bool))
     rc, rms = I.velocity_filter(rec)
     assert math.isclose(rc, 0.03, rel_tol=0.02) and rms < 0.5
+
+
+def test_the_median_over_records_has_a_bootstrap_uncertainty():
+    """median_sigma: 0 for records that agree, NaN for one record, proportional to the
+    records' spread, deterministic; regression() prints and reports it for every value."""
+    assert I.median_sigma([3.0, 3.0, 3.0]) == 0.0
+    assert math.isnan(I.median_sigma([3.0]))
+    x = np.array([1.0, 2.0, 2.5, 4.0, 7.0, 3.0, 2.2])
+    s = I.median_sigma(x)
+    assert s > 0.0 and s == I.median_sigma(x)
+    np.testing.assert_allclose(I.median_sigma(10.0 * x + 5.0), 10.0 * s, rtol=1e-12)
+    # of the order of the textbook large-sample value 1.2533 * sd / sqrt(n) for a normal sample
+    rng = np.random.default_rng(3)
+    big = rng.normal(0.0, 2.0, 400)
+    np.testing.assert_allclose(I.median_sigma(big), 1.2533 * 2.0 / math.sqrt(400), rtol=0.3)
+
+
+def test_stage_one_prints_each_value_with_its_uncertainty(tmp_path):
+    pp = PP0.replace(**REG)
+    recs = [I.read_record(_write_mode_bag(str(tmp_path / f'hs{k}'), pp, False, seed=k))
+            for k in range(3)]
+    recs += [I.read_record(_write_mode_bag(str(tmp_path / f'hf{k}'), pp, True, seed=k))
+             for k in range(2)]
+    said = []
+    vals, rep = I.regression(PP0.replace(io=REG['io'], bo=pp.bo), recs, said.append)
+    assert set(rep['sigma']) == set(vals)
+    assert rep['records'] == {'hs': 3, 'hf': 2}
+    for k in ('i1', 'i2', 'b1', 'b2', 'm1_coulomb_friction'):
+        assert rep['sigma'][k] >= 0.0, k
+    # the same plant in every record: the spread is a few % of the value at most
+    assert rep['sigma']['i1'] < 0.05 * vals['i1'] and rep['sigma']['i2'] < 0.05 * vals['i2']
+    lines = [s for s in said if s.startswith('stage 1, H')]
+    assert len(lines) == 2, said
+    for s in lines:        # J, Coulomb, viscous: each a value ± its sigma
+        assert len(re.findall(r'[0-9] ± [0-9]', s)) == 3, s
+    assert 'median of 3 records' in lines[1] and 'median of 2 records' in lines[0]

@@ -11,8 +11,8 @@ of the held-out log on that profile; beside it, the same log validated on the pr
 from all of them (in-sample). Per shift the issue's criterion: a down-shift (HS -> HF) within
 25 % or 10 ms (whichever is larger) of the hardware's command -> brake-commanded time (less the
 loop stall when one falls inside it), an up-shift within 5 ms. Every shift is judged; those
-validate flags for a sensor glitch of the log are counted beside. Needs at least three logs. `make calibrate-check`
-runs it on the prototype's twelve.
+validate flags for a sensor glitch of the log are counted beside. Needs at least three logs.
+`make calibrate-check` runs it on the prototype's twelve.
 
 Exit codes (as the bag tools): 0 done (whatever the figures), 1 an input or a fit failed (the
 reason on stderr), 2 bad arguments.
@@ -157,8 +157,9 @@ def _total(scores: list[dict]) -> dict:
 
 
 def _cell(s: dict) -> str:
-    return (f"{s['down']['within']}/{s['down']['judged']} down "
-            f"({s['down']['sum_abs_error_ms']:.0f} ms), {s['up']['within']}/{s['up']['judged']} up")
+    down, up = s['down'], s['up']
+    return (f"{down['within']}/{down['judged']} down ({down['sum_abs_error_ms']:.0f} ms), "
+            f"{up['within']}/{up['judged']} up")
 
 
 def format_row(row: dict) -> str:

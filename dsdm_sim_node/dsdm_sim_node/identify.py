@@ -25,8 +25,11 @@ M2 starts from rest along its torque, `m2_breakaway`; M2's Coulomb friction is t
 it when the HF line's intercept is higher); the torque-speed lines (stall torque,
 no-load speed) of M1 and M2. All are fitted in log space (positive by construction); the
 uncertainty printed is one standard deviation from the Jacobian at the optimum (the windows
-taken as independent). Only kt / I matters to the motion: with efforts computed from currents
-with an assumed torque constant (import_log --kt1/--kt2), the inertias and frictions come out
+taken as independent). Stage 1's values are medians over the records; theirs is one standard
+deviation of the median under a bootstrap over the records (`median_sigma`, seeded), also in
+the profile's comments ("identified ± ..."): what one record more or less can move. Only
+kt / I matters to the motion: with efforts computed from currents with an assumed torque
+constant (import_log --kt1/--kt2), the inertias and frictions come out
 on that scale. Measured apart: the brake engage delay (request -> M1's counts stop) and
 release delay (request -> M1's first count, when its torque would move it), and the drive's
 velocity filter (`sim.velocity_filter_tau`: the first-order filter that maps the counts'
@@ -386,12 +389,34 @@ def _smooth_rate(t, x, half: float) -> np.ndarray:
 @dataclasses.dataclass
 class ModeFit:
     """One motor's 1-DoF dynamics in one configuration: J dw/dt = tau - tau_c sgn(w) - b w,
-    at the motor [kg*m^2, N*m, N*m*s/rad]; samples used, rms of the fit [rad/s^2]."""
+    at the motor [kg*m^2, N*m, N*m*s/rad]; samples used, rms of the fit [rad/s^2]. Of the
+    median over records (_per_record): how many records, and each quantity's 1-sigma
+    uncertainty (median_sigma; NaN from one record)."""
     inertia: float
     coulomb: float
     viscous: float
     samples: int
     rms: float
+    records: int = 1
+    inertia_sigma: float = math.nan
+    coulomb_sigma: float = math.nan
+    viscous_sigma: float = math.nan
+
+
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 12          # fixed: identify gives the same uncertainties on the same bags
+
+
+def median_sigma(values) -> float:
+    """1-sigma uncertainty of the median of `values` (one per record): the standard deviation
+    of the medians of BOOTSTRAP_RESAMPLES resamples of the records with replacement (seeded:
+    deterministic). NaN for fewer than two values: one record shows no spread."""
+    v = np.asarray(values, dtype=float)
+    if v.size < 2:
+        return math.nan
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    picks = rng.integers(0, v.size, size=(BOOTSTRAP_RESAMPLES, v.size))
+    return float(np.std(np.median(v[picks], axis=1)))
 
 
 def _regress(tau, w, a, what: str, q=None) -> ModeFit:
@@ -481,8 +506,16 @@ def _per_record(recs, which: int, what: str, say, r1: float, r2: float) -> ModeF
         raise IdentifyError(f'no record has enough {what} samples to fit its dynamics')
     med = {k: float(np.median([getattr(f, k) for f in fits]))
            for k in ('inertia', 'coulomb', 'viscous', 'rms')}
+    sig = {k: median_sigma([getattr(f, k) for f in fits])
+           for k in ('inertia', 'coulomb', 'viscous')}
     return ModeFit(med['inertia'], med['coulomb'], med['viscous'],
-                   sum(f.samples for f in fits), med['rms'])
+                   sum(f.samples for f in fits), med['rms'], len(fits), sig['inertia'],
+                   sig['coulomb'], sig['viscous'])
+
+
+def _pm(value: float, sigma: float, unit: str) -> str:
+    return f'{value:.4g}' + (f' ± {sigma:.2g}' if sigma == sigma else ' (± n/a)') + f' {unit}'
+
 
 
 def regression(base_pp, recs: list[Record], say=lambda s: None) -> tuple[dict, dict]:
@@ -512,16 +545,27 @@ def regression(base_pp, recs: list[Record], say=lambda s: None) -> tuple[dict, d
         vals['m2_coulomb_friction'] = breakaway
     vals['m2_static_friction'] = max(breakaway if brk else 0.0, vals['m2_coulomb_friction'])
     vals['m1_static_friction'] = max(p.m1_static_friction, vals['m1_coulomb_friction'])
-    say(f'stage 1, HF (median of the records): J {fhf.inertia:.4g} kg*m^2, Coulomb '
-        f'{fhf.coulomb:.4g} N*m, viscous {fhf.viscous:.4g} N*m*s/rad at M2')
-    say(f'stage 1, HS with M2 held (median of the records): J {fhs.inertia:.4g} kg*m^2, '
-        f'Coulomb {fhs.coulomb:.4g} N*m, viscous {fhs.viscous:.4g} N*m*s/rad at M1')
+    brk_sigma = median_sigma(brk)
+    # one standard deviation of each written value (i1 = J_HS - io/R1^2 etc.: J's own)
+    sigma = {'i1': fhs.inertia_sigma, 'i2': fhf.inertia_sigma, 'b1': fhs.viscous_sigma,
+             'b2': fhf.viscous_sigma, 'm1_coulomb_friction': fhs.coulomb_sigma,
+             'm2_coulomb_friction': brk_sigma if breakaway < coulomb_line
+             else fhf.coulomb_sigma,
+             'm2_static_friction': brk_sigma if brk else math.nan,
+             'm1_static_friction': fhs.coulomb_sigma}
+    for what, f, at in (('HF', fhf, 'M2'), ('HS with M2 held', fhs, 'M1')):
+        say(f'stage 1, {what} (median of {f.records} records, ± 1 sigma over them): J '
+            f'{_pm(f.inertia, f.inertia_sigma, "kg*m^2")}, Coulomb '
+            f'{_pm(f.coulomb, f.coulomb_sigma, "N*m")}, viscous '
+            f'{_pm(f.viscous, f.viscous_sigma, "N*m*s/rad")} at {at}')
     say(f'stage 1, M2 breakaway: {len(brk)} starts from rest along the torque, median '
-        f'{breakaway:.4g} N*m' + (
+        f'{_pm(breakaway, brk_sigma, "N*m")}' + (
             f' (below the HF line\'s Coulomb intercept {coulomb_line:.4g}: M2\'s Coulomb '
             'friction set to it, its viscous term kept)' if breakaway < coulomb_line else ''))
     return vals, {'hf': dataclasses.asdict(fhf), 'hs': dataclasses.asdict(fhs),
-                  'm2_breakaway_n': len(brk)}
+                  'm2_breakaway_n': len(brk),
+                  'sigma': {k: sigma[k] for k in vals}, 'records': {'hf': fhf.records,
+                                                                    'hs': fhs.records}}
 
 
 # ---- measured apart: brake delays and the drive's velocity filter ---------------------------
@@ -738,6 +782,18 @@ def _apply_sets(base_pp, sets) -> tuple:
 
 
 @cli.guarded(PROG)
+def _json_safe(x):
+    """NaN / inf -> None, recursively: strict JSON readers refuse them (an uncertainty from
+    one record is NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    return x
+
+
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     say = (lambda s: print(s, flush=True))
@@ -805,6 +861,11 @@ def main(argv=None) -> int:
                  f'({len(res.excluded)} left out)' if res is not None else '') + '.\n'
               f'Written: {", ".join(values)}; the rest as in {os.path.basename(base_path)}.')
     notes = {k: 'set (--set)' for k in set_keys}
+    refined = set(res.values) if res is not None else set()
+    for k, sg in (stage1.get('sigma') or {}).items():
+        name = f'plant.{k}'
+        if name in values and name not in set_keys and k not in refined and sg == sg:
+            notes[name] = f'identified ± {sg:.2g}'      # 1 sigma over the records
     try:
         write_profile(base_path, values, a.output, header, notes)
         P.load_defaults(a.output)          # what we wrote must load
@@ -823,7 +884,7 @@ def main(argv=None) -> int:
                         'rms_ticks': res.cost_end, 'windows': res.used,
                         'window_rms': res.window_rms, 'excluded': res.excluded})
         with open(a.json, 'w') as f:
-            json.dump(out, f, indent=1)
+            json.dump(_json_safe(out), f, indent=1)
     return cli.EXIT_OK
 
 
