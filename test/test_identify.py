@@ -223,6 +223,9 @@ def test_the_median_over_records_has_a_bootstrap_uncertainty():
     rng = np.random.default_rng(3)
     big = rng.normal(0.0, 2.0, 400)
     np.testing.assert_allclose(I.median_sigma(big), 1.2533 * 2.0 / math.sqrt(400), rtol=0.3)
+    # the JSON report: an uncertainty from one record is null, not NaN
+    assert I._json_safe({'a': math.nan, 'b': [1.0, math.inf], 'c': (2, 'x')}) == \
+        {'a': None, 'b': [1.0, None], 'c': [2, 'x']}
 
 
 def test_stage_one_prints_each_value_with_its_uncertainty(tmp_path):

@@ -180,8 +180,9 @@ def parse_args(argv):
                    "the driver's default profile)")
     p.add_argument('--set', action='append', default=[], metavar='KEY=VALUE',
                    help="identify's --set: facts of the hardware, not fitted (repeatable)")
-    p.add_argument('--out', metavar='DIR', help='keep the bags and profiles here (default: a '
-                   'temporary directory, removed at the end)')
+    p.add_argument('--out', metavar='DIR', help='keep the bags and profiles here; a bag of '
+                   'the same name already there is reused (default: a temporary directory, '
+                   'removed at the end)')
     p.add_argument('--json', metavar='FILE', help='write the results to this JSON file')
     return p.parse_args(argv)
 

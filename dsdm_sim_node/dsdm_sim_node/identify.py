@@ -517,7 +517,6 @@ def _pm(value: float, sigma: float, unit: str) -> str:
     return f'{value:.4g}' + (f' ± {sigma:.2g}' if sigma == sigma else ' (± n/a)') + f' {unit}'
 
 
-
 def regression(base_pp, recs: list[Record], say=lambda s: None) -> tuple[dict, dict]:
     """Stage 1 (module doc): the plant values from the mode-wise fits, and a report dict.
     What one configuration cannot separate is split with the base file's output inertia io
@@ -781,7 +780,6 @@ def _apply_sets(base_pp, sets) -> tuple:
         raise IdentifyError(f'--set: {e}') from None
 
 
-@cli.guarded(PROG)
 def _json_safe(x):
     """NaN / inf -> None, recursively: strict JSON readers refuse them (an uncertainty from
     one record is NaN)."""
@@ -794,6 +792,7 @@ def _json_safe(x):
     return x
 
 
+@cli.guarded(PROG)
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
     say = (lambda s: print(s, flush=True))
