@@ -25,12 +25,15 @@ from dsdm_sim_node.sim_params import load_defaults
 PP, DP, SP = load_defaults()
 T = 1.0 / DP.control_rate
 N_SEQUENCES = 10_500
+# sequences per hypothesis example: the engine's own cost per example (its choice tree, the
+# per-example PRNG seeding) was two thirds of the test's time with one sequence per example
+PER_EXAMPLE = 4
 
 # A fixed seed (not derandomize, whose examples follow the test's source text): the same
 # sequences on every run and after any edit of this file.
 FUZZ_SEED = 20261215
 settings.register_profile(
-    'dsdm-fuzz', max_examples=N_SEQUENCES, deadline=None,
+    'dsdm-fuzz', max_examples=N_SEQUENCES // PER_EXAMPLE, deadline=None,
     database=None, print_blob=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 PROFILE = settings.get_profile('dsdm-fuzz')
@@ -144,8 +147,15 @@ class _Plant:
 
 @seed(FUZZ_SEED)
 @settings(PROFILE)
-@given(seq=sequences(), drv=drivers)
-def test_controller_invariants_hold_for_any_input(seq, drv):
+@given(cases=st.lists(st.tuples(sequences(), drivers), min_size=PER_EXAMPLE,
+                      max_size=PER_EXAMPLE))
+def test_controller_invariants_hold_for_any_input(cases):
+    for seq, drv in cases:
+        _check_sequence(seq, drv)
+
+
+def _check_sequence(seq, drv):
+    """One sequence on a fresh controller: the invariants of the module doc."""
     _counter['sequences'] += 1
     c = C.ShiftController(PP, DP.replace(**drv) if drv else DP)
     bad = []
