@@ -40,14 +40,22 @@ C_BASELINE = r'''
 #include <stdio.h>
 #include <stdlib.h>
 #include <time.h>
+#include <sys/resource.h>
 /* clock_nanosleep(TIMER_ABSTIME) loop at RATE Hz for SECONDS, the rule of pacing.DeadlineLoop:
-   next += period; sleep until next; when late by whole periods, skip (and count) them. */
+   next += period; sleep until next; when late by whole periods, skip (and count) them.
+   cpu_us_per_period: its own CPU (user + system) per period: what one timer wake-up costs on
+   this host, the floor of any loop that sleeps between periods. */
+static double cpu_us(void) {
+    struct rusage r; getrusage(RUSAGE_SELF, &r);
+    return (r.ru_utime.tv_sec + r.ru_stime.tv_sec) * 1e6 + r.ru_utime.tv_usec + r.ru_stime.tv_usec;
+}
 static long long ns(struct timespec t) { return t.tv_sec * 1000000000LL + t.tv_nsec; }
 int main(int argc, char **argv) {
     double rate = atof(argv[1]), seconds = atof(argv[2]);
     long long period = (long long)(1e9 / rate + 0.5), next, now, prev, end, p;
     long late = 0, cycles = 0, skipped = 0; double sum = 0, mx = 0;
     struct timespec ts;
+    double cpu0 = cpu_us();
     clock_gettime(CLOCK_MONOTONIC, &ts); prev = ns(ts);
     next = prev + period; end = prev + (long long)(seconds * 1e9);
     while (1) {
@@ -64,8 +72,9 @@ int main(int argc, char **argv) {
         if (p > 1.1e9 / rate) late++;
     }
     printf("{\"periods\": %ld, \"late\": %ld, \"skipped\": %ld, \"mean_ns\": %.1f, "
-           "\"max_ns\": %.1f, \"rate_hz\": %.3f}\n", cycles, late, skipped, sum / cycles, mx,
-           cycles / seconds);
+           "\"max_ns\": %.1f, \"rate_hz\": %.3f, \"cpu_us_per_period\": %.2f}\n", cycles,
+           late, skipped, sum / cycles, mx, cycles / seconds,
+           (cpu_us() - cpu0) / (cycles + skipped + 1));
     return 0;
 }
 '''

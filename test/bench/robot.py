@@ -145,6 +145,7 @@ def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
         'baseline_late_fraction': base_late,
         'late_ratio_to_c': (max(lates) / base_late if lates and base_late > 0 else math.nan),
         'baseline_rate_hz': baseline['rate_hz'],
+        'baseline_cpu_per_period_us': baseline.get('cpu_us_per_period', math.nan),
     }
 
 
@@ -214,6 +215,15 @@ def table(res: dict) -> str:
             f"{_fmt(100 * s['baseline_late_fraction'], '{:.2f}')} % "
             f"(×{_fmt(s['late_ratio_to_c'], '{:.2f}')}) "
             f"| {_fmt(c.get('cpu_per_joint_cycle_us'), '{:.0f}')} | {pair} |")
+    wake = [s.get('baseline_cpu_per_period_us', math.nan) for s in res['shared']]
+    wake = [w for w in wake if w == w]
+    if wake:
+        # every thread that sleeps between periods pays this per wake-up: the driver's control
+        # and sender threads and its DDS receive thread(s), the sim's loop and receive threads
+        lo, hi = f'{min(wake):.0f}', f'{max(wake):.0f}'
+        rows.append(f"\nOne timer wake-up costs {lo if lo == hi else lo + '-' + hi} µs of CPU on "
+                    'this host (the C clock_nanosleep loop\'s own CPU per period, same runs; more '
+                    'when the machine idles between periods).')
     return '\n'.join(rows)
 
 
