@@ -64,7 +64,7 @@ from .diagnostics import diagnostic_status, loop_window
 from .handoff import Handoff
 from .joint_channel import JointChannel
 from .qos import COMMAND_QOS, HW_QOS, STATE_QOS, writer_qos
-from .ros_io import PolledCallbackGroup, PolledSimTime, flush_publishers
+from .ros_io import PolledCallbackGroup, PolledSimTime, SignalWake, flush_publishers
 from . import ros_joint_params as JP
 from .ros_params import (RuntimeValidator, declare_section_parameters, ros_args_error,
                          undeclared_overrides)
@@ -155,6 +155,10 @@ class DriverNode(PolledSimTime, LifecycleNode):
         """The params_file's sections for this node, flat (ParameterError if unreadable)."""
         return prm.read_parameter_file(self.get_parameter('params_file').value,
                                        self.get_fully_qualified_name())
+
+    def uses_sim_time(self) -> bool:
+        """use_sim_time now (it may be changed at run time)."""
+        return bool(self.get_parameter('use_sim_time').value)
 
     def autostart_requested(self) -> bool:
         """driver.autostart from a command-line override or the parameter file (peeked before
@@ -522,6 +526,13 @@ def _parser() -> argparse.ArgumentParser:
         epilog=_usage(), formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
+# [s] the main thread's spin timeout: what it serves wakes it (SignalWake: the signals too), so
+# it only bounds the idle wake-ups; with use_sim_time it also bounds how stale the ROS clock is
+# while no control loop polls /clock
+IDLE_SPIN_S = 1.0
+SIM_TIME_SPIN_S = 0.1
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -540,20 +551,27 @@ def main(argv=None):
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
+    waker = None
     executor = SingleThreadedExecutor()
     try:
         node = DriverNode()
         executor.add_node(node)
+        waker = SignalWake(node)          # SIGINT / SIGTERM (_interrupt) end a long spin at once
         if node.autostart_requested():
             if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
                 return 2          # the reason, naming the key, is logged by on_configure
             node.trigger_activate()
         while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-            node.poll_sim_time()          # use_sim_time: /clock while no control loop runs
+            # services, parameters, transitions and timers wake the spin; with use_sim_time
+            # /clock is polled here too while no control loop runs (ros_io.PolledSimTime)
+            executor.spin_once(timeout_sec=SIM_TIME_SPIN_S if node.uses_sim_time()
+                               else IDLE_SPIN_S)
+            node.poll_sim_time()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if waker is not None:
+            waker.close()     # before the node goes (its guard condition)
         if node is not None:
             node.close()
             executor.remove_node(node)

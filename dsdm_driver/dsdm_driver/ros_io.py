@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import os
+import signal
 import threading
 import time
 
@@ -145,6 +147,53 @@ class Waiter:
         if self._guard is not None:
             ws.add_guard_condition(self._guard.handle)
         ws.wait(timeout_ns)
+
+
+class SignalWake:
+    """End the main thread's spin_once at once when a signal arrives, so that the spin may wait
+    long (an idle spin_once of a node with a few dozen services and publishers rebuilds its wait
+    set in Python: ~2 ms each here, 10-20 times a second at a 50-100 ms timeout).
+
+    Python runs a signal's handler in the main thread between bytecodes, so a SIGINT / SIGTERM
+    handled in Python waits while that thread sits in rcl_wait (spin_once) until the spin's
+    timeout. signal.set_wakeup_fd makes the interpreter's C-level handler write a byte to a pipe
+    the moment the signal comes; this thread reads it and triggers a guard condition of `node`
+    (a no-op callback: work for the executor, so spin_once returns; Executor.wake() alone would
+    let it wait on) and the handler runs. Signals rclpy handles itself (its C++ handler) wake
+    its executors themselves. Create and close() in the main thread (set_wakeup_fd's rule),
+    close() before the node is destroyed; it restores the previous wakeup fd."""
+
+    def __init__(self, node):
+        self._node = node
+        self._guard = node.create_guard_condition(lambda: None)
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._w, False)
+        self._old = signal.set_wakeup_fd(self._w, warn_on_full_buffer=False)
+        self._thread = threading.Thread(target=self._run, name='signal_wake', daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                data = os.read(self._r, 64)
+            except OSError:
+                return
+            if not data:
+                return                    # close(): the write end is gone
+            try:
+                self._guard.trigger()
+            except Exception:  # noqa: BLE001 - destroyed meanwhile (shutting down): no spin left
+                pass
+
+    def close(self) -> None:
+        signal.set_wakeup_fd(self._old)
+        os.close(self._w)
+        self._thread.join(1.0)
+        os.close(self._r)
+        try:
+            self._node.destroy_guard_condition(self._guard)
+        except Exception:  # noqa: BLE001 - the context already shut down (rclpy's Ctrl-C)
+            pass
 
 
 class SignalStop:

@@ -52,7 +52,7 @@ from dsdm_driver import params as P
 from dsdm_driver import ros_params
 from dsdm_driver.qos import CLOCK_QOS, HW_QOS, TRUTH_QOS, writer_qos
 from dsdm_driver.pacing import periods_per_publish
-from dsdm_driver.ros_io import PolledCallbackGroup, flush_publishers, take
+from dsdm_driver.ros_io import PolledCallbackGroup, SignalWake, flush_publishers, take
 from dsdm_msgs.msg import ActuatorEffort, ActuatorFeedback, SimTruth
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import remove_ros_args
@@ -75,6 +75,9 @@ WAIT_FOR_SETTLE_S = 0.25   # [s wall] after --wait-for is satisfied, before samp
 # after Ctrl-C / SIGTERM the user is waiting
 FLUSH_END_OF_RUN_S = 20.0
 FLUSH_S = 5.0
+# [s] the main thread's spin timeout: its services, subscriptions, SIGINT (rclpy), SIGTERM
+# (SignalWake) and the run's end end or wake it, so it only bounds the idle wake-ups
+IDLE_SPIN_S = 1.0
 
 USAGE = """\
 usage: node [--max-steps N] [--duration S] [--wait-for TOPIC=N ...] [--wait-for-effort]
@@ -655,11 +658,25 @@ def main(argv=None):
         th.start()
         ex = SingleThreadedExecutor(context=node.context)
         ex.add_node(node)
+        waker = SignalWake(node)        # SIGTERM (a Python handler) is served at once
+        # the run's end ends the spin at once: the experiment harness stops the driver when
+        # this process logs its summary (a guard condition: work for the executor)
+        ended = node.create_guard_condition(lambda: None)
+
+        def end_the_spin():
+            node.done.wait()
+            try:
+                ended.trigger()
+            except Exception:  # noqa: BLE001 - Ctrl-C shut the context down: no spin left
+                pass
+        threading.Thread(target=end_the_spin, name='sim_done', daemon=True).start()
         try:
             while not node.done.is_set():
-                ex.spin_once(timeout_sec=0.05)
+                ex.spin_once(timeout_sec=IDLE_SPIN_S)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        finally:
+            waker.close()
         finished = not node.stop.is_set()   # the run's end (--max-steps, --duration), no signal
         node.request_stop()
         th.join(5.0)
