@@ -224,7 +224,7 @@ def test_the_median_over_records_has_a_bootstrap_uncertainty():
     big = rng.normal(0.0, 2.0, 400)
     np.testing.assert_allclose(I.median_sigma(big), 1.2533 * 2.0 / math.sqrt(400), rtol=0.3)
     # the JSON report: an uncertainty from one record is null, not NaN
-    assert I._json_safe({'a': math.nan, 'b': [1.0, math.inf], 'c': (2, 'x')}) == \
+    assert I.json_ready({'a': math.nan, 'b': [1.0, math.inf], 'c': (2, 'x')}) == \
         {'a': None, 'b': [1.0, None], 'c': [2, 'x']}
 
 

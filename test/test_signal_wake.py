@@ -94,3 +94,26 @@ def test_close_restores_the_previous_wakeup_fd():
         signal.set_wakeup_fd(old)
         os.close(r)
         os.close(w)
+
+
+def test_wake_from_another_thread_ends_a_spin_and_is_harmless_after_close():
+    """The sim's run end: its loop thread calls wake(), the main thread's spin returns."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('signal_wake_end', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    waker = SignalWake(node)
+    th = threading.Thread(target=lambda: (time.sleep(0.3), waker.wake()), daemon=True)
+    try:
+        th.start()
+        t0 = time.monotonic()
+        ex.spin_once(timeout_sec=SPIN_S)
+        assert time.monotonic() - t0 < 3.0
+    finally:
+        th.join(5.0)
+        waker.close()
+        waker.wake()                               # its guard gone: nothing, no exception
+        ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)

@@ -180,10 +180,14 @@ class SignalWake:
                 return
             if not data:
                 return                    # close(): the write end is gone
-            try:
-                self._guard.trigger()
-            except Exception:  # noqa: BLE001 - destroyed meanwhile (shutting down): no spin left
-                pass
+            self.wake()
+
+    def wake(self) -> None:
+        """End the spin now (any thread): e.g. the end of a run that the main thread waits for."""
+        try:
+            self._guard.trigger()
+        except Exception:  # noqa: BLE001 - destroyed meanwhile (shutting down): no spin left
+            pass
 
     def close(self) -> None:
         signal.set_wakeup_fd(self._old)

@@ -35,15 +35,18 @@ PROG = 'crossvalidate'
 DOWN_REL, DOWN_ABS_MS, UP_ABS_MS = 0.25, 10.0, 5.0    # the issue's criterion
 
 
-def within(shift: dict) -> bool | None:
-    """The issue's criterion for one validated shift, on the hardware's time less the loop
-    stall when one falls inside it (validate flags those shifts `excluded` with that reason: the
-    time it gives them is the judged one here, as in the README's table); None where it cannot
-    be judged (no time on either side)."""
+def hardware_ms(shift: dict):
+    """The hardware's command -> brake-commanded time that is judged [ms]: less the loop stall
+    when one falls inside it (validate flags those shifts `excluded` with that reason: this is
+    the time the README's table gives them); None where the log has none."""
     hw = shift.get('hardware_ms_stall_corrected')
-    if hw is None:
-        hw = shift.get('hardware_ms')
-    sim = shift.get('sim_ms')
+    return shift.get('hardware_ms') if hw is None else hw
+
+
+def within(shift: dict) -> bool | None:
+    """The issue's criterion for one validated shift, on hardware_ms(); None where it cannot
+    be judged (no time on either side)."""
+    hw, sim = hardware_ms(shift), shift.get('sim_ms')
     if hw is None or sim is None:
         return None
     err = abs(sim - hw)
@@ -71,8 +74,7 @@ def score(result: dict) -> dict:
             out['unjudged'] += 1
             continue
         out['glitched'] += glitched(s)
-        hw = s['hardware_ms_stall_corrected']
-        hw = s['hardware_ms'] if hw is None else hw
+        hw = hardware_ms(s)
         d = out[s['direction']]
         d['judged'] += 1
         d['sum_abs_error_ms'] += abs(s['sim_ms'] - hw)

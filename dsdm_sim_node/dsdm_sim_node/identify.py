@@ -55,6 +55,7 @@ import yaml
 
 from dsdm_driver import params as P
 from dsdm_driver.bag import cli
+from dsdm_driver.bag.analysis import json_ready
 from dsdm_driver.cdr import EFFORT, FEEDBACK
 from dsdm_driver.prototype_law import fit_filter_rc
 
@@ -780,18 +781,6 @@ def _apply_sets(base_pp, sets) -> tuple:
         raise IdentifyError(f'--set: {e}') from None
 
 
-def _json_safe(x):
-    """NaN / inf -> None, recursively: strict JSON readers refuse them (an uncertainty from
-    one record is NaN)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    return x
-
-
 @cli.guarded(PROG)
 def main(argv=None) -> int:
     a = parse_args(sys.argv[1:] if argv is None else argv)
@@ -883,7 +872,7 @@ def main(argv=None) -> int:
                         'rms_ticks': res.cost_end, 'windows': res.used,
                         'window_rms': res.window_rms, 'excluded': res.excluded})
         with open(a.json, 'w') as f:
-            json.dump(_json_safe(out), f, indent=1)
+            json.dump(json_ready(out), f, indent=1)   # NaN sigma -> null
     return cli.EXIT_OK
 
 

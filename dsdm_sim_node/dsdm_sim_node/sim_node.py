@@ -659,17 +659,10 @@ def main(argv=None):
         ex = SingleThreadedExecutor(context=node.context)
         ex.add_node(node)
         waker = SignalWake(node)        # SIGTERM (a Python handler) is served at once
-        # the run's end ends the spin at once: the experiment harness stops the driver when
-        # this process logs its summary (a guard condition: work for the executor)
-        ended = node.create_guard_condition(lambda: None)
-
-        def end_the_spin():
-            node.done.wait()
-            try:
-                ended.trigger()
-            except Exception:  # noqa: BLE001 - Ctrl-C shut the context down: no spin left
-                pass
-        threading.Thread(target=end_the_spin, name='sim_done', daemon=True).start()
+        # and the run's end: the experiment harness stops the driver when this process logs
+        # its summary
+        threading.Thread(target=lambda: (node.done.wait(), waker.wake()), name='sim_done',
+                         daemon=True).start()
         try:
             while not node.done.is_set():
                 ex.spin_once(timeout_sec=IDLE_SPIN_S)
