@@ -112,7 +112,8 @@
       # real-time scheduling, realtime pacing only (README, "Real-time scheduling"):
       rt_priority: 50                # [-] SCHED_FIFO priority of the control + sender threads,
                                      # 0 = normal scheduler (ros2_control's default is 50)
-      cpu_affinity: ""               # [CPU list] "" = all CPUs; "1", "0,2" or "2-3" to pin them
+      cpu_affinity: ""               # [CPU list] CPUs of the whole driver process (every thread):
+                                     # "" = as started; "1", "0,2" or "2-3" to pin it
       lock_memory: false             # [bool] mlockall (no page faults; needs CAP_IPC_LOCK)
 
     sim:
@@ -137,6 +138,8 @@
       publish_clock: true            # [bool] publish /clock (lockstep) so use_sim_time nodes follow
       rt_priority: 50                # [-] SCHED_FIFO priority of the realtime loop thread
                                      # (0 = normal scheduler); applied when permitted
+      cpu_affinity: ""               # [CPU list] realtime: CPUs of the whole sim process (every
+                                     # thread): "" = as started; "0", "0,2" or "2-3" to pin it
       # --- injected fault (dsdm_sim_node/faults.py; a scenario's faults: list gives several) ---
       fault: ""                      # "" = none | brake_no_engage | brake_late | brake_slip |
                                      # encoder_jump | encoder_frozen | feedback_dropout |

@@ -18,5 +18,11 @@
       # theirs. At 1000 Hz (the single actuator's default: every cycle, what a bag of a 16 ms
       # shift wants) the state publication is a fifth of the driver's CPU on a 3-joint robot.
       state_rate: 100.0          # [Hz]
+      # realtime: every thread of the driver on CPU 1, of the sim on CPU 0, so that each
+      # process's threads (loop, sender, the middleware's reception) wake each other on their
+      # own CPU: 20-30 % less CPU for the pair on this 2-vCPU machine (README, "Benchmarks").
+      # On a robot computer: the core you isolated for the driver (isolcpus); "" = as started.
+      cpu_affinity: "1"          # [CPU list]
     sim:
       truth_rate: 0.0            # [Hz] no dsdm/sim/truth (ground truth: only tests read it)
+      cpu_affinity: "0"          # [CPU list] realtime: the sim's threads (real hardware: no sim)

@@ -1,6 +1,10 @@
 """Unit tests of the realtime pacing (pacing.PhaseLock) and of the real-time scheduling helpers
-(rt.py): pure logic on integers, no rclpy, no processes."""
+(rt.py): pure logic on integers, no rclpy; pin_process in a child Python process (it moves
+every thread of the process it runs in)."""
+import json
 import os
+import subprocess
+import sys
 import threading
 
 import pytest
@@ -131,6 +135,83 @@ def test_cpu_affinity_parameter_is_validated_by_the_schema():
         P.SCHEMA.validate_set(values, ('plant', 'driver'))
     values['driver.cpu_affinity'] = '0-1'
     assert P.SCHEMA.validate_set(values, ('plant', 'driver'))['driver.cpu_affinity'] == '0-1'
+
+
+def test_cpu_lists_of_the_driver_and_the_sim_are_validated_and_a_number_gets_a_hint():
+    from dsdm_sim_node import sim_params as S
+    values = S.SCHEMA.load_file(P.default_parameter_file(), ('plant', 'driver', 'sim'))
+    values['sim.cpu_affinity'] = '2-'
+    with pytest.raises(P.ParameterError, match='sim.cpu_affinity.*not a CPU number'):
+        S.SCHEMA.validate_set(values, ('plant', 'driver', 'sim'))
+    values['sim.cpu_affinity'] = '0'
+    assert S.SCHEMA.validate_set(values, ('sim',))['sim.cpu_affinity'] == '0'
+    # `-p driver.cpu_affinity:=1` reaches the node as an integer: say how to quote it
+    with pytest.raises(P.ParameterError, match='expected a string, got 1 .*:=\'1\''):
+        P.check_value(P.SCHEMA.by_name['driver.cpu_affinity'], 1)
+
+
+_PIN_CHILD = r"""
+import json, os, sys, threading
+from dsdm_driver import rt
+def cpus():
+    out = set()
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            out.add(tuple(sorted(os.sched_getaffinity(int(tid)))))
+        except ProcessLookupError:
+            pass
+    return sorted(out)
+stop = threading.Event()
+before = [threading.Thread(target=stop.wait, daemon=True) for _ in range(3)]
+for t in before:
+    t.start()
+target = int(sys.argv[1])
+res = {'started': cpus()}
+res['pin'] = rt.pin_process({target})
+late = threading.Thread(target=stop.wait, daemon=True)
+late.start()
+res['pinned'] = cpus()
+res['missing'] = rt.pin_process({4096})
+res['after_missing'] = cpus()
+res['partly'] = rt.pin_process({target, 4096})
+res['after_partly'] = cpus()
+res['unpin'] = rt.pin_process(set())
+res['unpinned'] = cpus()
+res['threads'] = len(os.listdir('/proc/self/task'))
+stop.set()
+print(json.dumps(res))
+"""
+
+
+def test_pin_process_moves_every_thread_and_back():
+    """All threads of the process (three started before, one after the pin) on the CPU asked
+    for; a CPU the process may not use is a sentence and changes nothing (or is left out of a
+    set that has others); pin_process(set()) after a pin: back to the CPUs it started on."""
+    allowed = sorted(os.sched_getaffinity(0))
+    target = allowed[-1]
+    out = subprocess.run([sys.executable, '-c', _PIN_CHILD, str(target)], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r['started'] == [allowed] and r['threads'] == 5
+    assert r['pin'] == [] and r['pinned'] == [[target]]
+    assert len(r['missing']) == 1 and 'CPU(s) 4096 not available' in r['missing'][0] and \
+        r['missing'][0].endswith('not pinned') and r['after_missing'] == [[target]]
+    assert len(r['partly']) == 1 and 'not pinned' not in r['partly'][0] and \
+        r['after_partly'] == [[target]]
+    assert r['unpin'] == [] and r['unpinned'] == [allowed]
+
+
+def test_pin_process_leaves_an_unpinned_process_alone():
+    """'' (the default) never touches the affinity the process was started with (taskset)."""
+    child = 'import json, os; from dsdm_driver import rt; ' \
+            'print(json.dumps([rt.pin_process(set()), sorted(os.sched_getaffinity(0))]))'
+    allowed = sorted(os.sched_getaffinity(0))
+    one = {allowed[0]}
+    out = subprocess.run([sys.executable, '-c', child], capture_output=True, text=True,
+                         timeout=60, preexec_fn=lambda: os.sched_setaffinity(0, one))
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == [[], [allowed[0]]]
 
 
 def _in_thread(fn):

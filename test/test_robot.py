@@ -17,6 +17,7 @@ time, so the run is deterministic:
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 
@@ -307,6 +308,22 @@ def test_a_typo_in_a_joint_key_refuses_to_configure_naming_it(procs, namespace, 
     assert 'Traceback' not in out, out
 
 
+def _threads_cpus(pid: int) -> dict:
+    """{thread name (tid): its Cpus_allowed_list} of every thread of process `pid`."""
+    out = {}
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            with open(f'/proc/{pid}/task/{tid}/comm') as f:
+                name = f.read().strip()
+            with open(f'/proc/{pid}/task/{tid}/status') as f:
+                cpus = next(x.split(':', 1)[1].strip() for x in f
+                            if x.startswith('Cpus_allowed_list:'))
+        except (OSError, StopIteration):
+            continue                              # ended meanwhile
+        out[f'{name} ({tid})'] = cpus
+    return out
+
+
 def test_three_joints_in_realtime_take_their_commands_and_wake_once_per_cycle(
         procs, namespace, tmp_path, ros):
     """Realtime pacing, nothing timed: the robot (elbow r1 30) against the realtime sim. Each
@@ -314,7 +331,8 @@ def test_three_joints_in_realtime_take_their_commands_and_wake_once_per_cycle(
     mode reach that joint's controller only (State.torque_commanded, mode_commanded); no joint
     faults; and the loop waits about once per cycle for the three samples (/diagnostics
     loop_wakeups: the wait is on the joint whose sample came last; 1.84 per cycle on this
-    machine when every arrival woke it)."""
+    machine when every arrival woke it). With driver.cpu_affinity and sim.cpu_affinity (what
+    config/dsdm_robot.yaml sets) every thread of each process runs on its own CPU."""
     from diagnostic_msgs.msg import DiagnosticArray
     from dsdm_driver import constants as K
     from dsdm_driver.qos import COMMAND_QOS, STATE_QOS
@@ -333,13 +351,16 @@ def test_three_joints_in_realtime_take_their_commands_and_wake_once_per_cycle(
     want = {'shoulder': (0.001, K.MODE_HIGH_SPEED), 'elbow': (0.002, K.MODE_HIGH_SPEED),
             'wrist': (0.003, K.MODE_HIGH_FORCE)}
     common = ['--ros-args', '-r', f'__ns:={namespace}', '--params-file', str(robot)]
+    allowed = sorted(os.sched_getaffinity(0))
+    sim_cpu, drv_cpu = allowed[0], allowed[-1]          # 0 and 1 here, as the robot file
     try:
-        procs.start([executable('dsdm_sim_node', 'node'), '--duration', '30', *common,
-                     '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0'],
-                    name='robot_rt_sim')
+        sim = procs.start([executable('dsdm_sim_node', 'node'), '--duration', '30', *common,
+                           '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0',
+                           '-p', f"sim.cpu_affinity:='{sim_cpu}'"], name='robot_rt_sim')
         drv = procs.start([executable('dsdm_driver', 'node'), *common,
                            '-p', 'driver.pacing:=realtime',
-                           '-p', 'driver.auto_downshift_on_contact:=false'],
+                           '-p', 'driver.auto_downshift_on_contact:=false',
+                           '-p', f"driver.cpu_affinity:='{drv_cpu}'"],
                           name='robot_rt_driver')
 
         def commanded():
@@ -360,8 +381,14 @@ def test_three_joints_in_realtime_take_their_commands_and_wake_once_per_cycle(
                  what="two more of the driver's diagnostics")
         last = {j: probe.last(j)[0] for j in JOINTS}
         diag = driver_status(n0)
+        pinned = {'driver': _threads_cpus(drv.pid), 'sim': _threads_cpus(sim.pid)}
     finally:
         probe.close()
+    # every thread, the middleware's too (those started before the loop were moved, the
+    # later ones inherit)
+    assert set(pinned['driver'].values()) == {str(drv_cpu)}, pinned['driver']
+    assert set(pinned['sim'].values()) == {str(sim_cpu)}, pinned['sim']
+    assert len(pinned['driver']) > 5 and len(pinned['sim']) > 5, pinned
     for j in JOINTS:
         assert last[j].phase != K.PHASE_FAULT and last[j].fault_code == K.FAULT_NONE, \
             (j, last[j].fault, procs.log(drv)[-2000:])

@@ -258,8 +258,9 @@ SPECS: tuple[ParamSpec, ...] = (
     _i('driver.rt_priority', '-', 'SCHED_FIFO priority of the control thread and its sender '
        'thread in realtime pacing (0 = the normal scheduler; ros2_control uses 50); applied '
        'when permitted, else one warning', 0, 99),
-    _s('driver.cpu_affinity', 'CPUs the control and sender threads run on: "" = all, "1", '
-       '"0,2", "2-3"'),
+    _s('driver.cpu_affinity', 'CPUs the driver process runs on in realtime pacing, every '
+       'thread of it (control loop, sender, executor, the middleware\'s): "" = as started, '
+       '"1", "0,2", "2-3"'),
     _b('driver.lock_memory', 'lock the process memory in RAM (mlockall: no page fault in the '
        'loop; needs CAP_IPC_LOCK or a memlock limit)'),
 )
@@ -288,7 +289,10 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
             raise ParameterError(f'{name}: expected true or false, got {value!r}')
     elif spec.kind is str:
         if not isinstance(value, str):
-            raise ParameterError(f'{name}: expected a string, got {value!r}')
+            hint = (f' (ROS reads an unquoted {value!r} as a number: on a command line, '
+                    f'-p "{name}:=\'{value}\'"; in YAML, "{value}")'
+                    if isinstance(value, (int, float)) and not isinstance(value, bool) else '')
+            raise ParameterError(f'{name}: expected a string, got {value!r}{hint}')
         if spec.choices and value not in spec.choices:
             raise ParameterError(f'{name}: must be one of {", ".join(spec.choices)}, '
                                  f'got {value!r}')
@@ -300,6 +304,19 @@ def check_value(spec: ParamSpec, value: Any) -> Any:
             raise ParameterError(f'{name}: {value!r} {spec.unit} is out of range; must be '
                                  f'<= {spec.high!r}')
     return value
+
+
+def cpu_list_check(key: str):
+    """A cross check of the schema: `key` (a string parameter) is a CPU list as rt.parse_cpus
+    reads it ("" = all, "1", "0,2", "2-3"); used by driver.cpu_affinity and sim.cpu_affinity."""
+    def check(values: Mapping[str, Any]) -> None:
+        if key in values:
+            from .rt import parse_cpus
+            try:
+                parse_cpus(values[key])
+            except ValueError as e:
+                raise ParameterError(f'{key}: {e}') from None
+    return check
 
 
 def _cross_check(values: Mapping[str, Any]) -> None:
@@ -343,12 +360,6 @@ def _cross_check(values: Mapping[str, Any]) -> None:
                 f"driver.w_eps: {values['driver.w_eps']} rad/s is within two M1 encoder counts "
                 f'per control period ({2.0 * quantum:.3g} rad/s with plant.m1_encoder_ticks and '
                 'driver.control_rate): the encoder cannot resolve it')
-    if has('driver.cpu_affinity'):
-        from .rt import parse_cpus
-        try:
-            parse_cpus(values['driver.cpu_affinity'])
-        except ValueError as e:
-            raise ParameterError(f'driver.cpu_affinity: {e}') from None
     if has('driver.feedback_wall_timeout', 'driver.feedback_timeout') and \
             values['driver.feedback_wall_timeout'] < values['driver.feedback_timeout']:
         raise ParameterError('driver.feedback_wall_timeout: must not be shorter than '
@@ -813,7 +824,8 @@ def default_parameter_file() -> str:
 
 
 
-SCHEMA = Schema(SPECS, {'plant': 'PlantParams', 'driver': 'DriverParams'}, (_cross_check,))
+SCHEMA = Schema(SPECS, {'plant': 'PlantParams', 'driver': 'DriverParams'},
+                (_cross_check, cpu_list_check('driver.cpu_affinity')))
 SPEC_BY_NAME: dict[str, ParamSpec] = SCHEMA.by_name
 PlantParams = SCHEMA.sections['plant']       # plant.*: the physics (driver's model and sim)
 DriverParams = SCHEMA.sections['driver']     # driver.*

@@ -4,7 +4,8 @@
 `priority` (1..99; 0 = leave it to the normal scheduler), pins it to `cpus` (a set of CPU
 numbers; empty = all) and, with `lock_memory`, locks the process's memory (mlockall: no page
 fault in the loop). Linux applies sched_setscheduler and sched_setaffinity with pid 0 to the
-calling thread only, so the executor's thread and DDS's stay as they are. What cannot be done
+calling thread only, so the executor's thread and DDS's stay as they are; `pin_process(cpus)`
+moves every thread of the process (what `go_realtime` does with its `cpus`). What cannot be done
 (no permission: an unprivileged user without CAP_SYS_NICE or an rtprio limit; a CPU that does
 not exist) is returned as one sentence per problem, to be logged once; nothing raises.
 controller_manager's default priority is 50; `chrt -f 50` does the same from outside.
@@ -17,7 +18,7 @@ import os
 import sys
 
 __all__ = ['go_realtime', 'freeze_heap', 'apply_to_this_thread', 'raise_process_threads',
-           'parse_cpus',
+           'parse_cpus', 'pin_process',
            'current_policy', 'describe_this_thread', 'RECEPTION_THREADS']
 
 # Fast DDS's shared-memory reception threads ('dds.shm.<port>'; not the port watchdog
@@ -33,6 +34,11 @@ _NOT_RECEPTION = ('dds.shm.wdog',)
 GIL_SWITCH_INTERVAL_S = 0.0005
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+# The CPUs this process may run on as it was started (taskset, a cgroup's cpuset): what
+# pin_process(set()) goes back to after an earlier pin, and what a requested set must be in.
+_STARTED_ON = frozenset(os.sched_getaffinity(0))
+_pinned = False
 
 
 def parse_cpus(text: str) -> set[int]:
@@ -74,8 +80,7 @@ def describe_this_thread() -> str:
     0-1, memory locked'."""
     pol, prio = current_policy()
     cpus = sorted(os.sched_getaffinity(0))
-    span = (f'{cpus[0]}-{cpus[-1]}' if cpus == list(range(cpus[0], cpus[-1] + 1)) and
-            len(cpus) > 1 else ','.join(map(str, cpus)))
+    span = _span(cpus)
     locked = False
     try:
         with open('/proc/self/status') as f:
@@ -93,11 +98,62 @@ OTHER_THREADS_PRIORITY = 1   # SCHED_FIFO of the process's other threads
 
 def go_realtime(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
     """What a 1 kHz loop's thread does once before its loop (the driver's control thread,
-    the realtime sim's): freeze the heap, its own scheduling, then the threads it depends on.
-    Returns the problems (empty: all applied), to be logged once."""
+    the realtime sim's): freeze the heap, the whole process onto `cpus`, its own scheduling,
+    then the threads it depends on. Returns the problems (empty: all applied), to be logged
+    once."""
     freeze_heap()
-    problems = apply_to_this_thread(priority, cpus, lock_memory)
-    return problems or raise_process_threads(priority, cpus)
+    problems = pin_process(cpus)
+    own = apply_to_this_thread(priority, set(), lock_memory)
+    return problems + (own or raise_process_threads(priority, cpus))
+
+
+def pin_process(cpus: set[int]) -> list[str]:
+    """Every thread of this process onto `cpus` (sched_setaffinity per thread of
+    /proc/self/task; a thread started later inherits its creator's CPUs, so the middleware's
+    later threads follow). Why the whole process: on this 2-vCPU VM a driver whose threads
+    (control loop, sender, Fast DDS reception) wake each other on one CPU, with the sim on the
+    other, costs 10-25 % less CPU than the same processes left to the scheduler, whose cross-
+    CPU wake-ups are inter-processor interrupts, VM exits here (README, "Benchmarks").
+    Empty `cpus`: nothing, or, after an earlier pin, back to the CPUs the process started on.
+    CPUs the process may not use (not on this machine, outside its taskset / cpuset) are left
+    out with a problem sentence; none left: nothing pinned. Returns the problems."""
+    global _pinned
+    if not cpus and not _pinned:
+        return []
+    problems = []
+    target = set(cpus) & _STARTED_ON if cpus else set(_STARTED_ON)
+    if cpus and target != set(cpus):
+        problems.append(f'CPU affinity {_span(sorted(cpus))}: CPU(s) '
+                        f'{_span(sorted(set(cpus) - _STARTED_ON))} not available to this process '
+                        f'(it may run on {_span(sorted(_STARTED_ON))})' +
+                        ('' if target else '; not pinned'))
+        if not target:
+            return problems
+    try:
+        tids = os.listdir('/proc/self/task')
+    except OSError as e:
+        return problems + [f'/proc/self/task: {e.strerror}']
+    for tid in tids:
+        try:
+            os.sched_setaffinity(int(tid), target)
+        except ProcessLookupError:
+            continue                           # ended meanwhile
+        except OSError as e:
+            return problems + [f'CPU affinity {_span(sorted(target))}: {e.strerror}']
+    _pinned = bool(cpus)
+    return problems
+
+
+def _span(cpus: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0-2,5'."""
+    out, i = [], 0
+    while i < len(cpus):
+        j = i
+        while j + 1 < len(cpus) and cpus[j + 1] == cpus[j] + 1:
+            j += 1
+        out.append(str(cpus[i]) if i == j else f'{cpus[i]}-{cpus[j]}')
+        i = j + 1
+    return ','.join(out)
 
 
 def raise_process_threads(priority: int, cpus: set[int]) -> list[str]:

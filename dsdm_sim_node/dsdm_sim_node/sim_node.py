@@ -561,7 +561,8 @@ class SimNode(Node):
     def _realtime(self):
         from dsdm_driver import rt
         from dsdm_driver.pacing import DeadlineLoop
-        problems = rt.go_realtime(self.sp.rt_priority, set(), False)
+        problems = rt.go_realtime(self.sp.rt_priority, rt.parse_cpus(self.sp.cpu_affinity),
+                                  False)
         if problems:
             self.get_logger().warning('real-time scheduling: ' + '; '.join(problems))
         joints = self.joints

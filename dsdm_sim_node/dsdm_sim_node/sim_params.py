@@ -54,6 +54,8 @@ SIM_SPECS = (
     _b('sim.publish_clock', 'publish /clock (lockstep)'),
     _i('sim.rt_priority', '-', 'SCHED_FIFO priority of the realtime loop thread (0 = the normal '
        'scheduler); applied when permitted, else one warning', 0, 99),
+    _s('sim.cpu_affinity', 'CPUs the sim process runs on in realtime pacing, every thread of '
+       'it: "" = as started, "0", "0,2", "2-3"'),
     # injected fault (one; a scenario's faults: list gives any number; faults.py)
     _s('sim.fault', 'injected fault; empty = none', ('',) + FAULT_TYPES),
     _f('sim.fault_time', 's', 'onset of the injected fault, sim time', 0.0, 1e6),
@@ -68,7 +70,8 @@ SIM_SPECS = (
 )
 
 
-SCHEMA = P.SCHEMA.extended(SIM_SPECS, {'sim': 'SimParams'}, module=__name__)
+SCHEMA = P.SCHEMA.extended(SIM_SPECS, {'sim': 'SimParams'},
+                           (P.cpu_list_check('sim.cpu_affinity'),), module=__name__)
 SimParams = SCHEMA.sections['sim']           # sim.*, a frozen dataclass from SIM_SPECS
 
 

@@ -20,8 +20,9 @@ and jittery: absolute numbers are noise, ratios are the result):
   5. a robot (robot.py): 1, 3 and 6 joints in one driver + one sim process (CPU, driver CPU
      per joint-cycle, each joint's rate and late periods vs a C loop of the same run) against
      1, 3 and 6 namespaced driver + sim pairs, and the C floor (c_floor.c: the same take +
-     publish per cycle in C with rcl); then 3 joints again at the rates config/dsdm_robot.yaml
-     gives a robot (robot_file_rates: dsdm/state at 100 Hz, no sim truth)
+     publish per cycle in C with rcl); then 3 joints again as config/dsdm_robot.yaml runs a
+     robot (robot_file_params: dsdm/state at 100 Hz, no sim truth, the driver on CPU 1 and the
+     sim on CPU 0, the C floor on the driver's CPU)
   6. feedback watchdog: the realtime sim SIGKILLed repeatedly (watchdog.py): fail-safe effort
      after the last feedback, vs feedback_timeout + 5 ms (the parameter file's default)
   7. the CDR codec of the 1 kHz messages (cdr.py) vs filling a generated message and
@@ -224,8 +225,9 @@ def main(argv=None) -> int:
          f'joint, and the C floor ({5 if q else 10} s each)')
     res['robot'] = robot_bench.run_robot_bench((1, 3, 6), 5.0 if q else 10.0, logdir)
     res['scaling'] = res['robot']['pairs']
-    # the same 3 joints at the rates config/dsdm_robot.yaml gives a robot (state 100 Hz, ...)
-    rates = robot_bench.robot_file_rates()
+    # the same 3 joints as config/dsdm_robot.yaml runs a robot (state 100 Hz, no truth, the
+    # driver and the sim each on its own CPU)
+    rates = robot_bench.robot_file_params()
     res['robot_rates'] = robot_bench.run_robot_bench((3,), 5.0 if q else 10.0, logdir, False,
                                                      rates)
     res['robot_rates']['params'] = rates
@@ -337,7 +339,7 @@ def main(argv=None) -> int:
                  f"{_f(1e3 * wd['silence_p50_s'])} / {_f(1e3 * wd['silence_max_s'])}; "
                  f"{wd['spurious_faults_before_kill']}", '', '', ''))
     robot_runs = [(s, res['robot'], '') for s in res['robot']['shared']]
-    robot_runs += [(s, res['robot_rates'], ', robot rates') for s in
+    robot_runs += [(s, res['robot_rates'], ', robot file') for s in
                    res.get('robot_rates', {}).get('shared', [])]
     for s, run, how in robot_runs:
         n = s['joints']

@@ -224,11 +224,13 @@ def _reap(p: subprocess.Popen) -> None:
 
 
 def run_raw(args: list[str], timeout: float, out_dir: str = DEFAULT_OUT,
-            exe: str | None = None) -> subprocess.CompletedProcess:
-    """Run the binary with `args`; (returncode, stdout, stderr), the process reaped."""
+            exe: str | None = None, cpus=None) -> subprocess.CompletedProcess:
+    """Run the binary with `args`; (returncode, stdout, stderr), the process reaped. cpus: a
+    set of CPUs the process (every thread: they inherit it) runs on; None / empty: all."""
     exe = exe or build(out_dir)
+    pin = (lambda: os.sched_setaffinity(0, cpus)) if cpus else None
     p = subprocess.Popen([exe, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True, env=_env())
+                         text=True, env=_env(), preexec_fn=pin)
     try:
         out, err = p.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -241,19 +243,21 @@ def run_raw(args: list[str], timeout: float, out_dir: str = DEFAULT_OUT,
 
 
 def run(ns: str, joints=None, duration: float = 10.0, rate: float = 1000.0,
-        wait: float = 0.0, out_dir: str = DEFAULT_OUT, exe: str | None = None) -> dict:
+        wait: float = 0.0, out_dir: str = DEFAULT_OUT, exe: str | None = None,
+        cpus=None) -> dict:
     """Run c_floor (built by build(out_dir) unless `exe`) and return its JSON figures.
 
     joints: None / '' / [] = one actuator on the unprefixed topics; else names (a list or
     'a,b,c'): <ns>/<joint>/dsdm/hw/... . wait: seconds to wait for every joint's first
-    feedback before the timed loop (0 = start at once). RuntimeError if it fails."""
+    feedback before the timed loop (0 = start at once). cpus: the CPUs it runs on (as the
+    driver's driver.cpu_affinity); None: all. RuntimeError if it fails."""
     if isinstance(joints, (list, tuple)):
         joints = ','.join(joints)
     args = ['--ns', ns, '--duration', repr(float(duration)), '--rate', repr(float(rate)),
             '--wait', repr(float(wait))]
     if joints:
         args += ['--joints', joints]
-    r = run_raw(args, duration + wait + 30.0, out_dir, exe)
+    r = run_raw(args, duration + wait + 30.0, out_dir, exe, cpus)
     lines = [x for x in r.stdout.splitlines() if x.startswith('{')]
     res = json.loads(lines[-1]) if lines else None
     if r.returncode != 0 or res is None or 'error' in res:

@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -33,7 +34,7 @@ from tools import processes as P
 from . import c_floor
 from .driver import _compile_baseline
 
-__all__ = ['run_shared', 'run_c_floor', 'run_robot_bench', 'joint_names', 'robot_file_rates']
+__all__ = ['run_shared', 'run_c_floor', 'run_robot_bench', 'joint_names', 'robot_file_params']
 
 ODD_R1 = 30.0          # [-] HS ratio of every second joint: a robot of different joints
 
@@ -50,12 +51,29 @@ def _ratio_args(joints) -> list[str]:
     return out
 
 
-def robot_file_rates() -> list[str]:
-    """The rates config/dsdm_robot.yaml gives a robot (driver.state_rate, sim.truth_rate), as
-    KEY:=VALUE for run_shared: the bench's robot at the shipped file's rates."""
+ROBOT_FILE_RATES = ('driver.state_rate', 'sim.truth_rate')
+ROBOT_FILE_CPUS = ('driver.cpu_affinity', 'sim.cpu_affinity')
+
+
+def robot_file_params() -> list[str]:
+    """What config/dsdm_robot.yaml gives a robot beyond its joints: its rates
+    (driver.state_rate, sim.truth_rate) and the processes' CPUs (driver.cpu_affinity,
+    sim.cpu_affinity), as KEY:=VALUE for run_shared: the bench's robot as the shipped file
+    runs it."""
     from dsdm_driver import params as P
     flat = P.read_parameter_file(P.config_file('dsdm_robot.yaml'), '/bench/node')
-    return [f'{k}:={float(flat[k])!r}' for k in ('driver.state_rate', 'sim.truth_rate')]
+    return ([f'{k}:={float(flat[k])!r}' for k in ROBOT_FILE_RATES] +
+            [f"{k}:='{flat[k]}'" for k in ROBOT_FILE_CPUS if k in flat])
+
+
+def _param_cpus(params, key: str) -> set:
+    """The CPU set of `key` (e.g. driver.cpu_affinity) among params (KEY:=VALUE); empty: all."""
+    from dsdm_driver.rt import parse_cpus
+    for kv in params:
+        k, _, v = kv.partition(':=')
+        if k == key:
+            return parse_cpus(v.strip().strip('\'"'))
+    return set()
 
 
 def _f(kv, key):
@@ -151,7 +169,8 @@ def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
 
 def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0,
                 params=()) -> dict:
-    """bench/c_floor.c against a realtime sim of N joints: the DDS traffic without Python."""
+    """bench/c_floor.c against a realtime sim of N joints: the DDS traffic without Python, on
+    the driver's CPUs (driver.cpu_affinity in params) like the driver it stands for."""
     joints = joint_names(n)
     ns = f'/bench_cfloor{os.getpid()}_{n}'
     sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 40.0}',
@@ -161,7 +180,8 @@ def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0,
                   os.path.join(logdir, f'cfloor{n}_sim.log'))
     try:
         time.sleep(2.0)
-        r = c_floor.run(ns, joints, duration, rate, wait=30.0)
+        r = c_floor.run(ns, joints, duration, rate, wait=30.0,
+                        cpus=_param_cpus(params, 'driver.cpu_affinity'))
     finally:
         P.reap(sim, 10.0)
     return r
@@ -169,23 +189,31 @@ def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0,
 
 def run_robot_bench(counts=(1, 3, 6), duration: float = 10.0, logdir: str | None = None,
                     pairs: bool = True, params=()) -> dict:
+    """The table's runs (module doc). The node logs go to `logdir` (kept), else to a temporary
+    directory removed afterwards, like the C loop's build."""
     from .__main__ import scaling
+    own_logs = logdir is None
     logdir = logdir or tempfile.mkdtemp(prefix='dsdm_robot_')
     tmp = tempfile.mkdtemp(prefix='dsdm_robot_c_')
-    baseline_exe = _compile_baseline(tmp)
-    res = {'shared': [], 'pairs': [], 'c_floor': []}
-    for n in counts:
-        print(f'[bench.robot] {n} joint(s) in one driver + one sim process ({duration:g} s)',
-              flush=True)
-        res['shared'].append(run_shared(n, duration, logdir, baseline_exe, params=params))
-        print(f'[bench.robot] C floor, {n} joint(s)', flush=True)
-        try:
-            res['c_floor'].append(run_c_floor(n, duration, logdir, params=params))
-        except (RuntimeError, subprocess.SubprocessError) as e:
-            res['c_floor'].append({'joints': n, 'error': str(e)})
-        if pairs:
-            print(f'[bench.robot] {n} driver + sim pair(s) ({duration:g} s)', flush=True)
-            res['pairs'].append(scaling(n, duration, logdir))
+    try:
+        baseline_exe = _compile_baseline(tmp)
+        res = {'shared': [], 'pairs': [], 'c_floor': []}
+        for n in counts:
+            print(f'[bench.robot] {n} joint(s) in one driver + one sim process ({duration:g} s)',
+                  flush=True)
+            res['shared'].append(run_shared(n, duration, logdir, baseline_exe, params=params))
+            print(f'[bench.robot] C floor, {n} joint(s)', flush=True)
+            try:
+                res['c_floor'].append(run_c_floor(n, duration, logdir, params=params))
+            except (RuntimeError, subprocess.SubprocessError) as e:
+                res['c_floor'].append({'joints': n, 'error': str(e)})
+            if pairs:
+                print(f'[bench.robot] {n} driver + sim pair(s) ({duration:g} s)', flush=True)
+                res['pairs'].append(scaling(n, duration, logdir))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if own_logs:
+            shutil.rmtree(logdir, ignore_errors=True)
     return res
 
 
