@@ -227,9 +227,16 @@ def main(argv=None) -> int:
     res['scaling'] = res['robot']['pairs']
     # the same 3 joints as config/dsdm_robot.yaml runs a robot (state 100 Hz, no truth, the
     # driver and the sim each on its own CPU)
+    # beside the single-actuator driver of issue 13's filing, same run (set up once, ~2 min)
     rates = robot_bench.robot_file_params()
+    try:
+        tree = robot_bench.baseline_tree(robot_bench.BASELINE_REV,
+                                         os.path.join(args.out, 'baseline'))
+    except RuntimeError as e:
+        step(f'5/7 no baseline driver: {e}')
+        tree = None
     res['robot_rates'] = robot_bench.run_robot_bench((3,), 5.0 if q else 10.0, logdir, False,
-                                                     rates)
+                                                     rates, tree)
     res['robot_rates']['params'] = rates
     kills = 3 if q else 10
     step(f'6/7 feedback watchdog: the realtime sim killed {kills} times (the default '
@@ -355,6 +362,17 @@ def main(argv=None) -> int:
                      f"{_f(s['rate_hz_min'])}, {_f(100 * s['late_fraction_max'], '{:.2f}')}",
                      f"C loop {_f(100 * s['baseline_late_fraction'], '{:.2f}')} %",
                      f"{_f(s['late_ratio_to_c'], '{:.2f}')}x", '>= 990, <= 2x C'))
+    three = next((s for s in res.get('robot_rates', {}).get('shared', []) if s['joints'] == 3),
+                 None)
+    for b in res.get('robot_rates', {}).get('baseline', []):
+        us = b['driver_cpu_per_joint_cycle_us']
+        how = 'pinned like it' if b.get('pinned') else 'as started'
+        rows.append((f"  3 joints, robot file: driver us/joint-cycle vs {robot_bench.BASELINE_REV}'s "
+                     f"single actuator ({how})",
+                     _f(three['driver_cpu_per_joint_cycle_us'], '{:.0f}') if three else '-',
+                     f"{_f(us, '{:.0f}')} us per cycle",
+                     f"{_f(three['driver_cpu_per_joint_cycle_us'] / us, '{:.2f}')}x"
+                     if three and us == us and us > 0 else '', '<= 0.40x'))
     for s in res['scaling']:
         rows.append((f"{s['pairs']} pair(s): CPU per actuator [% core], min rates [Hz]",
                      f"{_f(100 * s['cpu_fraction_per_actuator'])} % "

@@ -29,6 +29,7 @@ import sys
 import tempfile
 import time
 
+from dsdm_sim_node import processes as _processes
 from tools import processes as P
 
 from . import c_floor
@@ -96,21 +97,95 @@ def node_params(params, node: str) -> list[str]:
     return out
 
 
+# The single-actuator driver as it was when issue 13 was filed (its "today's 320 us per cycle"):
+# `--baseline-rev` runs it beside the robot, same host, same hour (baseline_tree).
+BASELINE_REV = 'faa4f98'
+_REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def baseline_tree(rev: str, cache_dir: str) -> str:
+    """A workspace of this repository at git revision `rev` under cache_dir/<commit>: `git
+    archive` of it, set up by its own `make setup` (its own pinned venv and colcon build, ~2
+    min once); reused while its stamp is there. RuntimeError with the reason (no git history,
+    e.g. a shallow clone; a failed setup, with its log)."""
+    repo = _REPO
+    try:
+        full = subprocess.run(['git', '-C', repo, 'rev-parse', '--verify', f'{rev}^{{commit}}'],
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError) as e:
+        raise RuntimeError(f'revision {rev} not in this clone ({getattr(e, "stderr", e)!s}'
+                           .strip() + '): a full clone has it') from None
+    tree = os.path.join(cache_dir, full[:12])
+    stamp = os.path.join(tree, '.baseline_ready')
+    if os.path.exists(stamp):
+        return tree
+    shutil.rmtree(tree, ignore_errors=True)
+    os.makedirs(tree)
+    # a colcon build of a workspace holding this repository must not find the old packages
+    open(os.path.join(cache_dir, 'COLCON_IGNORE'), 'w').close()
+    print(f'[bench.robot] setting up the baseline {rev} in {tree} (once, ~2 min)', flush=True)
+    log = os.path.join(cache_dir, f'{full[:12]}_setup.log')
+    with open(log, 'wb') as out:
+        arch = subprocess.Popen(['git', '-C', repo, 'archive', full], stdout=subprocess.PIPE)
+        untar = subprocess.run(['tar', '-x', '-C', tree], stdin=arch.stdout, stderr=out)
+        arch.stdout.close()
+        if arch.wait() != 0 or untar.returncode != 0:
+            raise RuntimeError(f'git archive {rev} failed (log: {log})')
+        if subprocess.run(['make', 'setup'], cwd=tree, stdout=out, stderr=subprocess.STDOUT,
+                          stdin=subprocess.DEVNULL).returncode != 0:
+            raise RuntimeError(f'make setup of {rev} failed (log: {log})')
+    open(stamp, 'w').close()
+    return tree
+
+
+def _node_command(tree: str | None, pkg: str, args) -> list[str]:
+    """The command line of `pkg`'s node: this workspace's, or the installed one of `tree` in
+    that tree's own environment (its .setup/env.sh: its venv, its packages)."""
+    if tree is None:
+        return [P.executable(pkg, 'node'), *args]
+    exe = os.path.join(tree, 'install', pkg, 'lib', pkg, 'node')
+    return ['bash', '-c', f'. {tree}/.setup/env.sh && exec "$0" "$@"', exe, *args]
+
+
+def _tree_env() -> dict:
+    """A baseline tree's processes: nothing of this workspace's environment but the run's DDS
+    domain and discovery range (its env.sh sets the rest)."""
+    keep = ('HOME', 'USER', 'LANG', 'TMPDIR', 'ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+    return {'PATH': '/usr/local/bin:/usr/bin:/bin',
+            **{k: os.environ[k] for k in keep if k in os.environ}}
+
+
 def run_shared(n: int, duration: float, logdir: str, baseline_exe: str,
-               rate: float = 1000.0, params=()) -> dict:
-    """N joints in one driver + one sim process (module doc); params: KEY:=VALUE more."""
+               rate: float = 1000.0, params=(), tree: str | None = None,
+               process_cpus: dict | None = None) -> dict:
+    """N joints in one driver + one sim process (module doc); params: KEY:=VALUE more.
+    tree: run that baseline workspace's single-actuator nodes instead (n = 1, no `actuators`:
+    they predate it). process_cpus: {'driver': CPUs, 'sim': CPUs}, each process pinned from
+    its start, every thread (what driver.cpu_affinity / sim.cpu_affinity do, for nodes
+    without them)."""
     joints = joint_names(n)
     ns = f'/bench_robot{os.getpid()}_{n}'
-    act = ['-p', f'actuators:=[{", ".join(joints)}]']
+    if tree is not None and n != 1:
+        raise ValueError('a baseline tree runs one actuator')
+    act = ['-p', f'actuators:=[{", ".join(joints)}]'] if tree is None else []
     ros = ['--ros-args', '-r', f'__ns:={ns}', *act, *_ratio_args(joints)]
-    sim = P.start([P.executable('dsdm_sim_node', 'node'), '--duration', f'{duration + 8.0}',
-                   *ros, '-p', 'sim.pacing:=realtime', '-p', 'sim.effort_timeout:=10.0',
-                   *node_params(params, 'sim')],
-                  os.path.join(logdir, f'robot{n}_sim.log'))
-    drv = P.start([P.executable('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
-                   '-p', 'driver.auto_downshift_on_contact:=false',
-                   *node_params(params, 'driver')],
-                  os.path.join(logdir, f'robot{n}_driver.log'))
+    env = _tree_env() if tree else P.env()
+    tag = 'baseline' if tree else f'robot{n}'
+
+    def pin(node):
+        cpus = (process_cpus or {}).get(node)
+        return {'preexec_fn': (lambda: os.sched_setaffinity(0, cpus))} if cpus else {}
+    sim = _processes.start(
+        _node_command(tree, 'dsdm_sim_node', ['--duration', f'{duration + 8.0}', *ros,
+                                              '-p', 'sim.pacing:=realtime',
+                                              '-p', 'sim.effort_timeout:=10.0',
+                                              *node_params(params, 'sim')]),
+        os.path.join(logdir, f'{tag}_sim.log'), env, **pin('sim'))
+    drv = _processes.start(
+        _node_command(tree, 'dsdm_driver', [*ros, '-p', 'driver.pacing:=realtime',
+                                            '-p', 'driver.auto_downshift_on_contact:=false',
+                                            *node_params(params, 'driver')]),
+        os.path.join(logdir, f'{tag}_driver.log'), env, **pin('driver'))
     from .__main__ import _Diagnostics
     diag = _Diagnostics('bench_robot_diagnostics')
     try:
@@ -188,16 +263,27 @@ def run_c_floor(n: int, duration: float, logdir: str, rate: float = 1000.0,
 
 
 def run_robot_bench(counts=(1, 3, 6), duration: float = 10.0, logdir: str | None = None,
-                    pairs: bool = True, params=()) -> dict:
+                    pairs: bool = True, params=(), baseline: str | None = None) -> dict:
     """The table's runs (module doc). The node logs go to `logdir` (kept), else to a temporary
-    directory removed afterwards, like the C loop's build."""
+    directory removed afterwards, like the C loop's build. baseline: a baseline tree
+    (baseline_tree): its single-actuator pair first, at its own defaults, as started and, when
+    params pin this run's driver and sim (cpu_affinity), pinned the same way."""
     from .__main__ import scaling
     own_logs = logdir is None
     logdir = logdir or tempfile.mkdtemp(prefix='dsdm_robot_')
     tmp = tempfile.mkdtemp(prefix='dsdm_robot_c_')
     try:
         baseline_exe = _compile_baseline(tmp)
-        res = {'shared': [], 'pairs': [], 'c_floor': []}
+        res = {'shared': [], 'pairs': [], 'c_floor': [], 'baseline': []}
+        if baseline:
+            cpus = {k: _param_cpus(params, f'{k}.cpu_affinity') for k in ('driver', 'sim')}
+            for pinned in ((None, cpus) if any(cpus.values()) else (None,)):
+                print(f'[bench.robot] baseline: {baseline} single actuator'
+                      f'{", pinned" if pinned else ""} ({duration:g} s)', flush=True)
+                r = run_shared(1, duration, logdir, baseline_exe, tree=baseline,
+                               process_cpus=pinned)
+                r['pinned'] = {k: sorted(v) for k, v in (pinned or {}).items()}
+                res['baseline'].append(r)
         for n in counts:
             print(f'[bench.robot] {n} joint(s) in one driver + one sim process ({duration:g} s)',
                   flush=True)
@@ -243,6 +329,19 @@ def table(res: dict) -> str:
             f"{_fmt(100 * s['baseline_late_fraction'], '{:.2f}')} % "
             f"(×{_fmt(s['late_ratio_to_c'], '{:.2f}')}) "
             f"| {_fmt(c.get('cpu_per_joint_cycle_us'), '{:.0f}')} | {pair} |")
+    shared = {s['joints']: s for s in res['shared']}
+    for b in res.get('baseline', []):
+        us = b['driver_cpu_per_joint_cycle_us']
+        how = (' pinned like this run (driver CPUs ' +
+               ','.join(map(str, b['pinned'].get('driver', []))) + ', sim ' +
+               ','.join(map(str, b['pinned'].get('sim', []))) + ')'
+               if b.get('pinned') else ' as started (no pinning)')
+        ratios = ', '.join(f"{n} joints {_fmt(s['driver_cpu_per_joint_cycle_us'] / us, '{:.2f}')}"
+                           for n, s in sorted(shared.items()) if us == us and us > 0)
+        rows.append(f"\nBaseline, same run: the single-actuator driver of {BASELINE_REV} (issue "
+                    f"13's 320 µs) idle at its defaults{how}: {_fmt(us, '{:.0f}')} µs of driver "
+                    f"CPU per cycle ({_fmt(b['rate_hz_min'])} Hz); driver µs per joint-cycle "
+                    f"above / it: {ratios or '-'} (goal at 3 joints: <= 0.40).")
     wake = [s.get('baseline_cpu_per_period_us', math.nan) for s in res['shared']]
     wake = [w for w in wake if w == w]
     if wake:
@@ -262,6 +361,12 @@ def main(argv=None) -> int:
     ap.add_argument('--no-pairs', action='store_true', help='skip the one-pair-per-joint runs')
     ap.add_argument('--json', help='write the figures to this file')
     ap.add_argument('--logs', help='keep the node logs in this directory')
+    ap.add_argument('--baseline-rev', metavar='REV',
+                    help=f'also run the single-actuator driver of this git revision (e.g. '
+                         f'{BASELINE_REV}, issue 13\'s baseline) in the same run, set up once '
+                         'under --baseline-cache')
+    ap.add_argument('--baseline-cache', default=os.path.join(_REPO, 'runs', 'bench', 'baseline'),
+                    help='where baseline trees are set up (default: %(default)s)')
     ap.add_argument('--param', action='append', default=[], metavar='KEY:=VALUE',
                     help='a parameter of the shared runs (driver.* to the driver, sim.* to the '
                          'sim, others to both), e.g. driver.state_rate:=100.0; repeatable')
@@ -275,7 +380,13 @@ def main(argv=None) -> int:
         ap.error(f'--joints: expected numbers like 1,3,6, got {a.joints!r}')
     if a.logs:
         os.makedirs(a.logs, exist_ok=True)
-    res = run_robot_bench(counts, a.duration, a.logs, not a.no_pairs, a.param)
+    tree = None
+    if a.baseline_rev:
+        try:
+            tree = baseline_tree(a.baseline_rev, a.baseline_cache)
+        except RuntimeError as e:
+            print(f'[bench.robot] no baseline: {e}', flush=True)
+    res = run_robot_bench(counts, a.duration, a.logs, not a.no_pairs, a.param, tree)
     res['params'] = a.param
     print(table(res))
     if a.json:

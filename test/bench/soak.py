@@ -1,11 +1,12 @@
 """The 3-joint robot soaked in real time with random valid commands (a benchmark, not a test)
 
     python -m bench.soak [--minutes 10] [--joints shoulder,elbow,wrist] [--out DIR] [--seed 1]
-                                                                            (from test/)
+                         [--robot-file]                                     (from test/)
 Issue 13's "Done when": one realtime sim process and one realtime driver process host the
 joints (`-p "actuators:=[...]"`; elbow with its own HS ratio, `-p elbow.plant.r1:=30.0` on both,
 so that the plant and the driver's model agree; every joint free_motion; the parameter file's
-timeouts and rt_priority), and for `--minutes` this process commands every joint with random
+timeouts and rt_priority; with --robot-file also the rates and CPUs of config/dsdm_robot.yaml),
+and for `--minutes` this process commands every joint with random
 valid commands (fixed `--seed`, one random stream per joint):
   - every 20 ms a Command on <joint>/dsdm/command, stamped now, with a torque uniform in +-60 %
     of the motor limit of its mode (driver.m1_torque_limit in HIGH_SPEED, driver.m2_torque_limit
@@ -450,8 +451,12 @@ def _joint_figures(jt: _Joint, dw: _DiagWindow, log_faults: int) -> dict:
 
 
 def run_soak(minutes: float = 10.0, joints=('shoulder', 'elbow', 'wrist'),
-             out: str | None = None, seed: int = 1, verbose: bool = True) -> dict:
-    """Run the soak (module doc); the figures as a dict (its 'ok' and 'why' the verdict)."""
+             out: str | None = None, seed: int = 1, verbose: bool = True,
+             params=()) -> dict:
+    """Run the soak (module doc); the figures as a dict (its 'ok' and 'why' the verdict).
+    params: KEY:=VALUE more for the nodes (robot.node_params: driver.* the driver's, sim.*
+    the sim's), e.g. robot.robot_file_params(), the shipped robot file's rates and CPUs."""
+    from .robot import node_params
     import rclpy
     from dsdm_driver import params as PRM
     from dsdm_driver.model import DsdmModel
@@ -483,13 +488,14 @@ def run_soak(minutes: float = 10.0, joints=('shoulder', 'elbow', 'wrist'),
     try:
         base_exe = _compile_baseline(out)
         sim = P.start([_exe('dsdm_sim_node', 'node'), *ros, '-p', 'sim.pacing:=realtime',
-                       '-p', 'sim.scenario:=free_motion'], os.path.join(logs, 'sim.log'))
+                       '-p', 'sim.scenario:=free_motion', *node_params(params, 'sim')],
+                      os.path.join(logs, 'sim.log'))
         procs.append(sim)
         # free motion: no contact to detect; the random torque reversals still fire the
         # detector now and then (contacts_detected is reported: README, automatic down-shift)
         drv = P.start([_exe('dsdm_driver', 'node'), *ros, '-p', 'driver.pacing:=realtime',
-                       '-p', 'driver.auto_downshift_on_contact:=false'],
-                      os.path.join(logs, 'driver.log'))
+                       '-p', 'driver.auto_downshift_on_contact:=false',
+                       *node_params(params, 'driver')], os.path.join(logs, 'driver.log'))
         procs.append(drv)
         soak = _Soak(ns, list(joints), seed, limits, inertia, r1)
         t_up = time.monotonic()
@@ -656,6 +662,10 @@ def main(argv=None) -> int:
     ap.add_argument('--out', default=os.path.join('runs', 'bench_soak'),
                     help='logs and soak.json (default runs/bench_soak)')
     ap.add_argument('--seed', type=int, default=1, help='the commands\' seed (default 1)')
+    ap.add_argument('--robot-file', action='store_true',
+                    help='the rates and CPUs config/dsdm_robot.yaml gives a robot (dsdm/state '
+                         'at 100 Hz, no sim truth, the driver on CPU 1, the sim on CPU 0) '
+                         'instead of the single actuator\'s defaults')
     args = ap.parse_args(argv)
     if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST':
         print('bench.soak: set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (source .setup/env.sh)',
@@ -669,7 +679,10 @@ def main(argv=None) -> int:
         return 2
     os.makedirs(args.out, exist_ok=True)
     try:
-        r = run_soak(args.minutes, joints, os.path.abspath(args.out), args.seed)
+        from .robot import robot_file_params
+        r = run_soak(args.minutes, joints, os.path.abspath(args.out), args.seed,
+                     params=robot_file_params() if args.robot_file else ())
+        r['params'] = robot_file_params() if args.robot_file else []
     except RuntimeError as e:
         print(f'bench.soak: FAILED: {e}', file=sys.stderr)
         return 1
