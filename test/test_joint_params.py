@@ -101,7 +101,8 @@ def test_a_robot_file_with_node_sections(tmp_path):
 def test_the_shipped_robot_file_configures_the_driver_and_the_sim():
     """config/dsdm_robot.yaml over the prototype file (the nodes' params_file), as each node
     reads it through its section /**: three joints, the elbow's own ratio in both the model
-    and the plant, and the robot's rates (State at 100 Hz, no ground truth)."""
+    and the plant, the robot's rates (State at 100 Hz, no ground truth) and CPUs (the driver
+    on 1, the sim on 0)."""
     import pathlib
     from dsdm_sim_node import sim_params as SP
     path = str(pathlib.Path(__file__).resolve().parents[1] / 'config' / 'dsdm_robot.yaml')
@@ -116,5 +117,7 @@ def test_the_shipped_robot_file_configures_the_driver_and_the_sim():
         if schema is P.SCHEMA:
             assert {got[j]['driver.state_rate'] for j in acts} == {100.0}
             assert P.driver_params(got['elbow']).state_rate == 100.0
+            assert {got[j]['driver.cpu_affinity'] for j in acts} == {'1'}
         else:
             assert {SP.sim_params(got[j]).truth_rate for j in acts} == {0.0}
+            assert {SP.sim_params(got[j]).cpu_affinity for j in acts} == {'0'}

@@ -27,7 +27,7 @@ SECTIONS = ('plant', 'sim')
 # one loop (lockstep or DeadlineLoop), one /clock and one thread serve every joint of a node:
 # these are the same for all of them (sim.substeps, the plant and the rest may differ per joint)
 SIM_LOOP_KEYS = ('sim.pacing', 'sim.rate', 'sim.publish_clock', 'sim.rt_priority',
-                 'sim.lockstep_timeout')
+                 'sim.cpu_affinity', 'sim.lockstep_timeout')
 
 SIM_SPECS = (
     _s('sim.pacing', 'realtime: 1 kHz on absolute deadlines; lockstep: wait for each answer',
