@@ -23,11 +23,12 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from dsdm_driver.ros_io import SignalWake  # noqa: E402
 
 SPIN_S = 10.0
+SHORT_SPIN_S = 4.0           # without the wake the spin runs out: a shorter one shows it
 
 
-def _spin_once_around_a_signal(use_waker: bool) -> tuple[float, float]:
+def _spin_once_around_a_signal(use_waker: bool, spin_s: float = SPIN_S) -> tuple[float, float]:
     """(seconds from the signal to its handler, seconds the spin_once took), the main thread
-    in one spin_once of SPIN_S while another thread sends SIGUSR1 after 0.3 s."""
+    in one spin_once of spin_s while another thread sends SIGUSR1 after 0.3 s."""
     assert threading.current_thread() is threading.main_thread()
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -46,7 +47,7 @@ def _spin_once_around_a_signal(use_waker: bool) -> tuple[float, float]:
     th.start()
     try:
         t0 = time.monotonic()
-        ex.spin_once(timeout_sec=SPIN_S)
+        ex.spin_once(timeout_sec=spin_s)
         spun = time.monotonic() - t0
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:
@@ -70,8 +71,10 @@ def test_a_signal_ends_a_long_spin_at_once():
 
 def test_without_the_wake_the_spin_waits_for_its_timeout():
     """What SignalWake is for (and that the check above can fail)."""
-    latency, spun = _spin_once_around_a_signal(False)
-    assert spun > 0.8 * SPIN_S and latency > 5.0, (latency, spun)
+    latency, spun = _spin_once_around_a_signal(False, SHORT_SPIN_S)
+    # the handler waits for the spin's timeout, 3.7 s after the signal: far beyond the 2 s
+    # the test above allows
+    assert spun > 0.8 * SHORT_SPIN_S and latency > 2.5, (latency, spun)
 
 
 def test_close_restores_the_previous_wakeup_fd():
