@@ -104,7 +104,7 @@ def go_realtime(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
     freeze_heap()
     problems = pin_process(cpus)
     own = apply_to_this_thread(priority, set(), lock_memory)
-    return problems + (own or raise_process_threads(priority, cpus))
+    return problems + (own or raise_process_threads(priority))
 
 
 def pin_process(cpus: set[int]) -> list[str]:
@@ -156,10 +156,11 @@ def _span(cpus: list[int]) -> str:
     return ','.join(out)
 
 
-def raise_process_threads(priority: int, cpus: set[int]) -> list[str]:
+def raise_process_threads(priority: int) -> list[str]:
     """The rest of this process onto SCHED_FIFO, once the loop's own thread has it:
 
-      - the middleware's reception threads (RECEPTION_THREADS) get `priority` (and `cpus`):
+      - the middleware's reception threads (RECEPTION_THREADS) get `priority` (their CPUs
+        are the process's: pin_process):
         every sample the loop waits for passes through one of them;
       - every other thread still on the normal scheduler (the executor's, Fast DDS's event,
         discovery and writer threads) gets OTHER_THREADS_PRIORITY: above every normal
@@ -184,8 +185,6 @@ def raise_process_threads(priority: int, cpus: set[int]) -> list[str]:
             reception = name.startswith(RECEPTION_THREADS) and name not in _NOT_RECEPTION
             os.sched_setscheduler(t, os.SCHED_FIFO, os.sched_param(
                 priority if reception else min(priority, OTHER_THREADS_PRIORITY)))
-            if reception and cpus:
-                os.sched_setaffinity(t, cpus)
         except PermissionError:
             return ['SCHED_FIFO for the process\'s other threads not permitted']
         except (OSError, ValueError):

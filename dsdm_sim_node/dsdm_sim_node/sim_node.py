@@ -14,8 +14,8 @@ relative: the namespace prefixes them), with one /clock for the process. A joint
 the unprefixed plant.* / sim.* overlaid with its own `<joint>.plant.*` / `<joint>.sim.*` (a
 scenario and faults per joint: `elbow.sim.scenario`, `elbow.sim.fault`); the loop-wide keys
 (sim_params.SIM_LOOP_KEYS: pacing, rate, publish_clock, rt_priority, cpu_affinity,
-lockstep_timeout) are the
-node's. No `actuators`: one unnamed joint on the topics above, the node of before.
+lockstep_timeout) are the node's. No `actuators`: one unnamed joint on the topics above, the
+node of before.
 
 Pacing (sim.pacing; README, "Topics and messages"):
   lockstep  publish /clock, then every joint's feedback k and truth k; wait for every joint's

@@ -680,9 +680,9 @@ def main(argv=None) -> int:
     os.makedirs(args.out, exist_ok=True)
     try:
         from .robot import robot_file_params
-        r = run_soak(args.minutes, joints, os.path.abspath(args.out), args.seed,
-                     params=robot_file_params() if args.robot_file else ())
-        r['params'] = robot_file_params() if args.robot_file else []
+        params = robot_file_params() if args.robot_file else []
+        r = run_soak(args.minutes, joints, os.path.abspath(args.out), args.seed, params=params)
+        r['params'] = params
     except RuntimeError as e:
         print(f'bench.soak: FAILED: {e}', file=sys.stderr)
         return 1
