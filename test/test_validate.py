@@ -392,6 +392,31 @@ def test_bad_input_one_line_and_exit_code(tmp_path, params, capsys):
     assert rc == 1 and err.count('\n') == 1
 
 
+def test_plot_writes_one_figure_per_shift(synthetic, params, tmp_path, capsys):
+    path, _ = synthetic
+    out_json, plots = tmp_path / 'v.json', tmp_path / 'plots'
+    rc, out, err = _main(capsys, path, '--params', params, '--controller', 'prototype',
+                         '--json', out_json, '--plot', plots)
+    assert rc == 0, err
+    res = json.loads(out_json.read_text())
+    names = sorted(p.name for p in plots.iterdir())
+    want = [f'syn_stiff_shift{k:02d}_{s["direction"]}_{s["t_command"]:.2f}s.png'
+            for k, s in enumerate(res['shifts'])]
+    assert names == sorted(want) and len(names) == 3
+    assert res['plots'] == [str(plots / n) for n in want]
+    import matplotlib.image
+    for n in names:
+        assert (plots / n).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+        h, w = matplotlib.image.imread(plots / n).shape[:2]
+        assert (h, w) == (630, 720)                 # 8 x 7 in at 90 dpi: three panels
+    assert '3 figure(s), one per shift' in out + err
+    # a folder that cannot be made: one line, nothing else written
+    (tmp_path / 'file').write_text('x')
+    rc, out, err = _main(capsys, path, '--params', params, '--controller', 'prototype',
+                         '--plot', tmp_path / 'file' / 'plots')
+    assert rc == 1 and err.count('\n') == 1 and '--plot' in err, err
+
+
 def test_prototype_controller_needs_torque_constants(synthetic, capsys):
     path, _ = synthetic
     rc, out, err = _main(capsys, path, '--params', REPO / 'config' / 'dsdm_prototype.yaml',

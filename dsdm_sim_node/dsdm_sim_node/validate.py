@@ -936,6 +936,8 @@ class SimTrace:
     v1: np.ndarray         # [rad/s] the encoder counts' velocity (difference over the period,
     v2: np.ndarray         #   the true velocity on the first cycle), as the prototype's drive
     vo: np.ndarray         #   estimated it before its filter; vo = v1/R1 + v2/R2
+    qo: np.ndarray         # [rad] output angle from the counts, q1/R1 + q2/R2 (offset: the
+    #                        sim's own zero; validate_plot aligns it with the log's)
     brake_requested: np.ndarray
     brake_engaged: np.ndarray
     faults: int
@@ -1068,7 +1070,7 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     v1 = np.concatenate([w1[:1], np.diff(q1) * rate])
     v2 = np.concatenate([w2[:1], np.diff(q2) * rate])
     return SimTrace(np.array(ts), w1, w2, np.array(wo), v1, v2, v1 / pp.r1 + v2 / pp.r2,
-                    np.array(req, bool), np.array(eng, bool), r.ctrl.counters.faults,
+                    np.array(q1) / pp.r1 + np.array(q2) / pp.r2, np.array(req, bool), np.array(eng, bool), r.ctrl.counters.faults,
                     faults[1], r.ctrl.counters.clamped_commands)
 
 
@@ -1104,22 +1106,34 @@ def _num(v, nd=2):
     return None if v is None or not math.isfinite(v) else round(float(v), nd)
 
 
-def compare(log, events, segs, traces, rc: float, rate: float) -> tuple[list[dict], dict]:
-    """(one dict per shift, {rms}) (module doc)."""
+def filtered(log, segs, traces, rc: float, rate: float) -> tuple[list[dict], dict]:
+    """The sim's counts' velocities through the logged filter (module doc, "Comparison of
+    velocities"): per piece {'w1', 'w2', 'wo'} at the sim's cycles, and the same at the log's
+    samples (NaN outside the pieces)."""
     n = len(log)
     t = log.t
-    # the sim's velocities through the logged filter, per piece, then at the log's samples
     filt = []
     sim_at_log = {k: np.full(n, np.nan) for k in ('w1', 'w2', 'wo')}
-    logged = {'w1': log.m1_velocity, 'w2': log.m2_velocity, 'wo': log.output_velocity}
     for seg, tr in zip(segs, traces):
         dt = np.full(len(tr.t), 1.0 / rate)
         f = {}
         for k, v in (('w1', tr.v1), ('w2', tr.v2), ('wo', tr.vo)):
-            f[k] = first_order_filter(dt, v, rc, logged[k][seg.start])
+            f[k] = first_order_filter(dt, v, rc, _logged(log)[k][seg.start])
             sl = slice(seg.start, seg.end)
             sim_at_log[k][sl] = np.interp(t[sl], tr.t, f[k])
         filt.append(f)
+    return filt, sim_at_log
+
+
+def _logged(log) -> dict:
+    return {'w1': log.m1_velocity, 'w2': log.m2_velocity, 'wo': log.output_velocity}
+
+
+def compare(log, events, segs, traces, rc: float, rate: float) -> tuple[list[dict], dict]:
+    """(one dict per shift, {rms}) (module doc)."""
+    t = log.t
+    filt, sim_at_log = filtered(log, segs, traces, rc, rate)
+    logged = _logged(log)
     good = ~log.glitch
     rms = {}
     for k, name in (('w1', 'w1'), ('w2', 'w2'), ('wo', 'output_velocity')):
@@ -1130,7 +1144,7 @@ def compare(log, events, segs, traces, rc: float, rate: float) -> tuple[list[dic
     shifts = []
     for k, e in enumerate(events):
         si = next(q for q, s in enumerate(segs) if s.start <= e.index < s.end)
-        seg, tr, f = segs[si], traces[si], filt[si]
+        tr, f = traces[si], filt[si]
         t_cmd = t[e.index]
         t_next = t[events[k + 1].index] if k + 1 < len(events) else math.inf
         # the first cycle at the command (a quarter period of slack: the log's times carry the
@@ -1187,8 +1201,9 @@ def compare(log, events, segs, traces, rc: float, rate: float) -> tuple[list[dic
 
 # ---- the whole validation ---------------------------------------------------------------------
 def run_validation(path: str, params: str, controller: str, lead: float | None = LEAD_S,
-                   namespace: str = '', say=lambda s: None) -> dict:
-    """Everything validate prints and writes, as one JSON-able dict; ValidateError."""
+                   namespace: str = '', say=lambda s: None, plot_dir: str | None = None) -> dict:
+    """Everything validate prints and writes, as one JSON-able dict; ValidateError. With
+    plot_dir, one figure per shift there too (validate_plot; their paths in 'plots')."""
     pp, dp, sp = load_params(params)
     log = load_run(path, pp, namespace)
     events = hl.shift_events(log)
@@ -1259,6 +1274,17 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         extra += f'; controller fault: {tr.fault_text}' if tr.faults else ''
         say(f'    piece {q}: t {log.t[s.start]:.3f}-{log.t[s.end - 1]:.3f} s, {s.note}{extra}')
     shifts, rms = compare(log, events, segs, traces, law.filter_rc, rate)
+    plots = []
+    if plot_dir is not None:
+        from . import validate_plot
+        filt, _ = filtered(log, segs, traces, law.filter_rc, rate)
+        try:
+            plots = validate_plot.plot_shifts(log, events, segs, traces, shifts, filt,
+                                              dp.w_eps, (pp.r1, pp.r2), plot_dir,
+                                              controller)
+        except OSError as e:
+            raise ValidateError(f'--plot {plot_dir}: {e.strerror or e}') from None
+        say(f'  plots: {len(plots)} figure(s), one per shift, in {os.path.abspath(plot_dir)}')
     inc = [s for s in shifts if not s['excluded'] and s['error_ms'] is not None]
     summary = {'shifts': len(shifts), 'included': len(inc),
                'mean_abs_error_ms': _num(float(np.mean([abs(s['error_ms']) for s in inc])))
@@ -1286,6 +1312,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
                       'note': s.note, 'controller_faults': tr.faults,
                       'clamped_commands': tr.clamped} for s, tr in zip(segs, traces)],
         'rms': rms, 'summary': summary, 'shifts': shifts,
+        'plots': [os.path.abspath(f) for f in plots],
     }
 
 
@@ -1333,6 +1360,9 @@ def parse_args(argv):
                    help='shift law of the replay: "prototype" (the authors\' law, gains and '
                         'filter fitted from this run) or "dsdm" (ours, the profile\'s gains)')
     p.add_argument('--json', metavar='OUT', help='write the results to this JSON file')
+    p.add_argument('--plot', metavar='DIR',
+                   help='write one figure per shift into DIR (created): output angle, M1 and '
+                        'M2 velocities, hardware against sim, around the command')
     g = p.add_mutually_exclusive_group()
     g.add_argument('--lead', type=cli.positive_float, default=LEAD_S, metavar='S',
                    help=f'cut the run S seconds before each shift command and start each piece '
@@ -1349,7 +1379,7 @@ def main(argv=None) -> int:
     try:
         res = run_validation(args.input, args.params, args.controller,
                              None if args.whole else args.lead, args.namespace,
-                             say=lambda s: cli.say(PROG, s))
+                             say=lambda s: cli.say(PROG, s), plot_dir=args.plot)
     except ValidateError as e:
         cli.error(PROG, str(e))
         return cli.EXIT_ERROR
