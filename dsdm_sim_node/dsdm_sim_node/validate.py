@@ -1070,8 +1070,9 @@ def simulate(log: hl.HardwareLog, seg: Segment, controller: str, pp, dp, sp, rat
     v1 = np.concatenate([w1[:1], np.diff(q1) * rate])
     v2 = np.concatenate([w2[:1], np.diff(q2) * rate])
     return SimTrace(np.array(ts), w1, w2, np.array(wo), v1, v2, v1 / pp.r1 + v2 / pp.r2,
-                    np.array(q1) / pp.r1 + np.array(q2) / pp.r2, np.array(req, bool), np.array(eng, bool), r.ctrl.counters.faults,
-                    faults[1], r.ctrl.counters.clamped_commands)
+                    np.array(q1) / pp.r1 + np.array(q2) / pp.r2, np.array(req, bool),
+                    np.array(eng, bool), r.ctrl.counters.faults, faults[1],
+                    r.ctrl.counters.clamped_commands)
 
 
 # ---- comparison -------------------------------------------------------------------------------
@@ -1114,11 +1115,12 @@ def filtered(log, segs, traces, rc: float, rate: float) -> tuple[list[dict], dic
     t = log.t
     filt = []
     sim_at_log = {k: np.full(n, np.nan) for k in ('w1', 'w2', 'wo')}
+    logged = _logged(log)
     for seg, tr in zip(segs, traces):
         dt = np.full(len(tr.t), 1.0 / rate)
         f = {}
         for k, v in (('w1', tr.v1), ('w2', tr.v2), ('wo', tr.vo)):
-            f[k] = first_order_filter(dt, v, rc, _logged(log)[k][seg.start])
+            f[k] = first_order_filter(dt, v, rc, logged[k][seg.start])
             sl = slice(seg.start, seg.end)
             sim_at_log[k][sl] = np.interp(t[sl], tr.t, f[k])
         filt.append(f)
