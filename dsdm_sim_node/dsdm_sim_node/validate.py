@@ -1,6 +1,6 @@
 """validate: replay a hardware run's commands closed loop on the sim, compare it shift by shift.
 
-    validate LOG_OR_BAG --params FILE --controller {prototype,dsdm} [--json OUT]
+    validate LOG_OR_BAG --params FILE --controller {prototype,dsdm} [--json OUT] [--plot DIR]
              [--lead S | --whole] [--namespace NS]
 
 Input: a prototype .npy log (hardware_log.py: our signs, SI) or a bag with dsdm/command,
@@ -14,6 +14,7 @@ the brake, or withdraws the request for an up-shift), command -> brake engaged /
 (sim only: the prototype has no brake sensor, n/a), |w1| at the command and at the brake
 command; then the RMS error of w1, w2 and the output velocity over the run. --json writes all
 of it: one object per shift under "shifts", plus the law, the impacts, the pieces, the RMS.
+--plot writes one figure per shift, hardware against sim around its command (validate_plot.py).
 
 Commands. f is the authors' effort unit: their driver commanded i_ff = G1 f / 1000 [A] to M1
 (HS and while synchronising) and G2 f / 1000 to M2 (HF locked), G1 = 42467, G2 = 802467 mA per
