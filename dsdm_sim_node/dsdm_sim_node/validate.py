@@ -590,14 +590,11 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
     plateau, or one that friction alone explains, keeps the profile's line."""
     t = log.t
     n = len(t)
-    h = VEL_HALF
-    wo = np.full(n, np.nan)
-    if n > 2 * h:
-        wo[h:-h] = (log.output_position[2 * h:] - log.output_position[:-2 * h]) / \
-            (t[2 * h:] - t[:-2 * h])
+    w1 = m1_velocity_from_angles(log, pp.r1, pp.r2)
     w2 = log.m2_velocity
-    w1 = pp.r1 * (wo - w2 / pp.r2)
-    ok = ~(log.stall | log.m2_spike) & np.isfinite(wo)
+    inside = np.zeros(n, bool)               # where the centred difference exists
+    inside[VEL_HALF:n - VEL_HALF] = True
+    ok = ~(log.stall | log.m2_spike) & inside
     over, notes, plateaus = {}, {}, {}
     records = None
     for m, cmd, w, extra in (
@@ -643,6 +640,21 @@ def fit_drive_speeds(log: hl.HardwareLog, pp) -> DriveFit:
             over.update(line)
             notes[m] = f'{head} -> no-load speed {w_nl:.0f} rad/s ({why})'
     return DriveFit(plateaus['m1'], plateaus['m2'], over, notes)
+
+
+def m1_velocity_from_angles(log: hl.HardwareLog, r1: float, r2: float) -> np.ndarray:
+    """[rad/s] M1's velocity from the logged output angle (the driver's own complete sum of
+    the counts, centred over VEL_HALF samples each side) and M2's drive velocity,
+    w1 = R1 (w_o - w2 / R2): M1's own readings glitch at speed in some runs. NaN within
+    VEL_HALF of either end."""
+    t = log.t
+    n = len(t)
+    h = VEL_HALF
+    wo = np.full(n, np.nan)
+    if n > 2 * h:
+        wo[h:-h] = (log.output_position[2 * h:] - log.output_position[:-2 * h]) / \
+            (t[2 * h:] - t[:-2 * h])
+    return r1 * (wo - log.m2_velocity / r2)
 
 
 def _record(log: hl.HardwareLog, pp):
@@ -1132,10 +1144,10 @@ def _logged(log) -> dict:
     return {'w1': log.m1_velocity, 'w2': log.m2_velocity, 'wo': log.output_velocity}
 
 
-def compare(log, events, segs, traces, rc: float, rate: float) -> tuple[list[dict], dict]:
-    """(one dict per shift, {rms}) (module doc)."""
+def compare(log, events, segs, traces, filt: list[dict], sim_at_log: dict,
+            rate: float) -> tuple[list[dict], dict]:
+    """(one dict per shift, {rms}) (module doc); filt, sim_at_log: filtered()'s."""
     t = log.t
-    filt, sim_at_log = filtered(log, segs, traces, rc, rate)
     logged = _logged(log)
     good = ~log.glitch
     rms = {}
@@ -1276,11 +1288,11 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         extra = f'; {tr.clamped} commands clamped' if tr.clamped else ''
         extra += f'; controller fault: {tr.fault_text}' if tr.faults else ''
         say(f'    piece {q}: t {log.t[s.start]:.3f}-{log.t[s.end - 1]:.3f} s, {s.note}{extra}')
-    shifts, rms = compare(log, events, segs, traces, law.filter_rc, rate)
+    filt, sim_at_log = filtered(log, segs, traces, law.filter_rc, rate)
+    shifts, rms = compare(log, events, segs, traces, filt, sim_at_log, rate)
     plots = []
     if plot_dir is not None:
         from . import validate_plot
-        filt, _ = filtered(log, segs, traces, law.filter_rc, rate)
         try:
             plots = validate_plot.plot_shifts(log, events, segs, traces, shifts, filt,
                                               dp.w_eps, (pp.r1, pp.r2), plot_dir,

@@ -3,13 +3,14 @@
 A shift time that disagrees is decided somewhere in the few hundred ms around the command: the
 approach (how fast the output arrives at the object), the contact (M1 collapsing into it, the
 bounce), the synchronisation (M1 brought below w_eps). Each figure shows them on one time axis,
-in ms from the command, from the piece's start (at most PRE_S before the command) to POST_S
-after the later of the two brake commands:
+in ms from the command, from the piece's start (at most validate.LEAD_S before the command)
+to POST_S after the later of the two brake commands:
 
 - the output angle: the log's `a` and the sim's (its counts' q1/R1 + q2/R2, started at the
   log's angle at the piece's start), with the surface the replay inferred;
 - M1's velocity as the law sees it: the log's filtered w1 (glitch samples left out) and the
-  sim's counts through the same filter (validate.filtered), the sim's true w1 thin, and the
+  sim's counts through the same filter (validate.filtered), M1 from the angles
+  (validate.m1_velocity_from_angles), the sim's true w1 thin, and the
   band |w1| < w_eps (driver.w_eps) where the brake may be commanded;
 - M2's velocity, logged and the sim's filtered;
 - vertical lines: the command, the hardware's k_real, the sim's brake request (down) or
@@ -23,14 +24,9 @@ import os
 
 import numpy as np
 
-PRE_S = 0.15      # [s] shown before the command at most (validate's default lead)
 POST_S = 0.06     # [s] shown after the later brake command
 NO_TIME_S = 0.25  # [s] shown after the command when neither side commanded the brake
 MIN_SPAN = 1.0    # [rad, rad/s] least span of an axis
-
-
-def _stem(source: str) -> str:
-    return os.path.splitext(os.path.basename(source.rstrip('/')))[0] or 'run'
 
 
 def plot_shifts(log, events, segs, traces, shifts: list[dict], filt: list[dict], w_eps: float,
@@ -41,16 +37,14 @@ def plot_shifts(log, events, segs, traces, shifts: list[dict], filt: list[dict],
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from .crossvalidate import hardware_ms, within
-    from .validate import centred_velocity
+    from .crossvalidate import (DOWN_ABS_MS, DOWN_REL, UP_ABS_MS, hardware_ms, name_of,
+                                within)
+    from .validate import LEAD_S, m1_velocity_from_angles
     os.makedirs(out_dir, exist_ok=True)
     t = log.t
     w1_hw = np.where(log.glitch, np.nan, log.m1_velocity)
-    # M1 from the output angle and M2 (the driver's own complete sum of counts), as
-    # validate.fit_drive_speeds reads it: M1's own readings glitch at speed in some runs
-    r1, r2 = ratios
-    w1_out = r1 * (centred_velocity(t, log.output_position) - log.m2_velocity / r2)
-    stem = _stem(log.source)
+    w1_out = m1_velocity_from_angles(log, *ratios)
+    stem = name_of(log.source)
     files = []
     for k, (e, s) in enumerate(zip(events, shifts)):
         si = s['segment']
@@ -60,7 +54,7 @@ def plot_shifts(log, events, segs, traces, shifts: list[dict], filt: list[dict],
         sim = s['sim_ms']
         marks = [x for x in (hw, sim) if x is not None and math.isfinite(x)]
         t_hi = t_cmd + (max(marks) / 1e3 + POST_S if marks else NO_TIME_S)
-        t_lo = max(t[seg.start], t_cmd - PRE_S)
+        t_lo = max(t[seg.start], t_cmd - LEAD_S)
         t_hi = min(t_hi, t[seg.end - 1])
         lw = (t >= t_lo) & (t <= t_hi)
         ls = (tr.t >= t_lo) & (tr.t <= t_hi)
@@ -101,7 +95,7 @@ def plot_shifts(log, events, segs, traces, shifts: list[dict], filt: list[dict],
             a.legend(fontsize=7, loc='best')
         ok = within(s)
         verdict = {True: 'within', False: 'OUTSIDE', None: 'not judged'}[ok]
-        crit = '25 % or 10 ms' if down else '5 ms'
+        crit = (f'{DOWN_REL:.0%} or {DOWN_ABS_MS:g} ms' if down else f'{UP_ABS_MS:g} ms')
         ax[0].set_title(
             f'{stem} t={t_cmd:.3f} s, {s["direction"]} ({controller}):\nhardware '
             f'{"-" if hw is None else f"{hw:.1f}"} ms (k_real, dashed grey), sim '
