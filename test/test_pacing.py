@@ -202,6 +202,46 @@ def test_pin_process_moves_every_thread_and_back():
     assert r['unpin'] == [] and r['unpinned'] == [allowed]
 
 
+_PIN_RACE_CHILD = r"""
+import json, os, sys, threading
+from dsdm_driver import rt
+target, stop, make, made = int(sys.argv[1]), threading.Event(), threading.Event(), []
+def creator():          # starts one thread when told: after the listing, before it is moved
+    make.wait()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    made.append(t.native_id)
+c = threading.Thread(target=creator)
+c.start()
+setaffinity = os.sched_setaffinity
+def first_move_starts_a_thread(tid, cpus):
+    if not make.is_set():
+        make.set()
+        c.join()
+    setaffinity(tid, cpus)
+os.sched_setaffinity = first_move_starts_a_thread
+problems = rt.pin_process({target})
+os.sched_setaffinity = setaffinity
+left = sorted(os.sched_getaffinity(made[0]))
+stop.set()
+print(json.dumps([problems, left]))
+"""
+
+
+def test_pin_process_catches_a_thread_started_while_it_runs():
+    """A thread that another, not yet moved, thread starts while pin_process moves the others
+    is cloned with the old CPUs and is not in the listing being worked through; the pin lists
+    again until nothing new shows (one pass left such a thread behind now and then: CI, in
+    test_robot). Made certain here: the first move waits until such a thread has started."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        pytest.skip('needs two CPUs to tell a moved thread from one left behind')
+    out = subprocess.run([sys.executable, '-c', _PIN_RACE_CHILD, str(allowed[-1])],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == [[], [allowed[-1]]]
+
+
 def test_pin_process_leaves_an_unpinned_process_alone():
     """'' (the default) never touches the affinity the process was started with (taskset)."""
     child = 'import json, os; from dsdm_driver import rt; ' \

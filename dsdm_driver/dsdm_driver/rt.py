@@ -109,8 +109,8 @@ def go_realtime(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
 
 def pin_process(cpus: set[int]) -> list[str]:
     """Every thread of this process onto `cpus` (sched_setaffinity per thread of
-    /proc/self/task; a thread started later inherits its creator's CPUs, so the middleware's
-    later threads follow). Why the whole process: on this 2-vCPU VM a driver whose threads
+    /proc/self/task, listed again until no new thread shows; a thread started later inherits
+    its creator's CPUs, so the middleware's later threads follow). Why the whole process: on this 2-vCPU VM a driver whose threads
     (control loop, sender, Fast DDS reception) wake each other on one CPU, with the sim on the
     other, takes about a fifth less CPU than the same processes left to the scheduler, whose
     cross-CPU wake-ups are inter-processor interrupts, VM exits here (README, "Benchmarks").
@@ -129,17 +129,26 @@ def pin_process(cpus: set[int]) -> list[str]:
                         ('' if target else '; not pinned'))
         if not target:
             return problems
-    try:
-        tids = os.listdir('/proc/self/task')
-    except OSError as e:
-        return problems + [f'/proc/self/task: {e.strerror}']
-    for tid in tids:
+    # Until a listing shows no thread not yet moved: a thread its creator started while this
+    # loop ran (cloned with the old CPUs, listed too late) is only in the next listing; once
+    # a listing holds only moved threads, any later one was started by a moved thread and
+    # inherits. One pass missed such a thread now and then (CI, test_robot).
+    moved = set()
+    while True:
         try:
-            os.sched_setaffinity(int(tid), target)
-        except ProcessLookupError:
-            continue                           # ended meanwhile
+            tids = set(os.listdir('/proc/self/task')) - moved
         except OSError as e:
-            return problems + [f'CPU affinity {_span(sorted(target))}: {e.strerror}']
+            return problems + [f'/proc/self/task: {e.strerror}']
+        if not tids:
+            break
+        for tid in tids:
+            try:
+                os.sched_setaffinity(int(tid), target)
+            except ProcessLookupError:
+                pass                           # ended meanwhile
+            except OSError as e:
+                return problems + [f'CPU affinity {_span(sorted(target))}: {e.strerror}']
+        moved |= tids
     _pinned = bool(cpus)
     return problems
 
