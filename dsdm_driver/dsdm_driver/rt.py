@@ -110,10 +110,11 @@ def go_realtime(priority: int, cpus: set[int], lock_memory: bool) -> list[str]:
 def pin_process(cpus: set[int]) -> list[str]:
     """Every thread of this process onto `cpus` (sched_setaffinity per thread of
     /proc/self/task, listed again until no new thread shows; a thread started later inherits
-    its creator's CPUs, so the middleware's later threads follow). Why the whole process: on this 2-vCPU VM a driver whose threads
-    (control loop, sender, Fast DDS reception) wake each other on one CPU, with the sim on the
-    other, takes about a fifth less CPU than the same processes left to the scheduler, whose
-    cross-CPU wake-ups are inter-processor interrupts, VM exits here (README, "Benchmarks").
+    its creator's CPUs, so the middleware's later threads follow). Why the whole process: on
+    this 2-vCPU VM a driver whose threads (control loop, sender, Fast DDS reception) wake each
+    other on one CPU, with the sim on the other, takes about a fifth less CPU than the same
+    processes left to the scheduler, whose cross-CPU wake-ups are inter-processor interrupts,
+    VM exits here (README, "Benchmarks").
     Empty `cpus`: nothing, or, after an earlier pin, back to the CPUs the process started on.
     CPUs the process may not use (not on this machine, outside its taskset / cpuset) are left
     out with a problem sentence; none left: nothing pinned. Returns the problems."""
