@@ -229,6 +229,27 @@ def test_whole_run_and_our_controller_on_the_synthetic_log(synthetic, params, ca
     assert all(s['sim_ms'] is not None for s in res['shifts'] if s['direction'] == 'up')
 
 
+def test_the_same_run_the_other_way_gives_the_same_shifts(synthetic, params, tmp_path):
+    """A run towards smaller angles (every signed column negated: the actuator driven the
+    other way against an obstacle on the other side) is validated exactly like its mirror:
+    the same shift times, hardware and sim, and the obstacle found on the other side."""
+    path, _ = synthetic
+    raw = np.load(path)
+    signed = [C[c] for c in ('a', 'da', 'setpoint', 'f', 'w1', 'w2', 'i1', 'i2', 'id1', 'id2',
+                             'w1_raw', 'w2_raw')]
+    raw[:, signed] *= -1.0
+    mirrored = tmp_path / 'syn_stiff_mirrored.npy'
+    np.save(mirrored, raw)
+    there = V.run_validation(path, params, 'prototype')
+    back = V.run_validation(str(mirrored), params, 'prototype')
+    assert [s['direction'] for s in back['shifts']] == ['down', 'up', 'down']
+    times = lambda res: [(s['hardware_ms'], s['sim_ms']) for s in res['shifts']]  # noqa: E731
+    np.testing.assert_allclose(times(back), times(there), atol=0.05)
+    pp, _, _ = V.load_params(params)
+    m, = V.find_impacts(hl.load(str(mirrored)), pp)
+    assert m.confirmed and m.side == -1.0 and m.position == pytest.approx(-WALL, abs=0.005)
+
+
 # ---- environment inference ------------------------------------------------------------------
 def test_environment_inferred_from_a_synthetic_stiff_impact(synthetic, params):
     path, contact = synthetic
