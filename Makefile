@@ -15,7 +15,7 @@ TESTS ?= test
 REALTIME ?= 0
 SCENARIO ?=
 
-.PHONY: help setup build test demo bench bench-session calibrate calibrate-check clean
+.PHONY: help setup build test demo bench bench-session calibrate calibrate-check calibrate-sensitivity clean
 
 help:
 	@echo "make demo           run the main job (sets up the workspace first)"
@@ -24,6 +24,7 @@ help:
 	@echo "make bench-session  the realtime pair for 10 min on a busy machine (runs/bench_session)"
 	@echo "make calibrate      import the prototype's logs, identify config/dsdm_prototype_hw.yaml"
 	@echo "make calibrate-check  leave-one-out: each log validated on a profile identified without it"
+	@echo "make calibrate-sensitivity  each log validated under 9 small variations (lead, i1 +-5 %)"
 	@echo "make setup          only set up: .venv (pinned wheels), CMake fix, colcon build"
 	@echo "make clean          remove build/, install/, log/ (keeps .venv)"
 	@echo ""
@@ -82,6 +83,11 @@ calibrate-check: setup
 	  install/dsdm_sim_node/lib/dsdm_sim_node/crossvalidate $(LOGS)/*.npy \
 	    --base config/dsdm_prototype.yaml $(CALIBRATION_SETS) --out runs/crossvalidate \
 	    --json runs/crossvalidate/crossvalidate.json
+
+calibrate-sensitivity: setup
+	@$(RUN_ENV) && mkdir -p runs/sensitivity && \
+	  install/dsdm_sim_node/lib/dsdm_sim_node/sensitivity $(LOGS)/*.npy \
+	    --params config/dsdm_prototype_hw.yaml --json runs/sensitivity/sensitivity.json
 
 clean:
 	rm -rf build install log

@@ -30,6 +30,7 @@ setup(
             'validate = dsdm_sim_node.validate:main',
             'identify = dsdm_sim_node.identify:main',
             'crossvalidate = dsdm_sim_node.crossvalidate:main',
+            'sensitivity = dsdm_sim_node.sensitivity:main',
         ],
     },
 )

@@ -43,7 +43,12 @@ F_PUSH = 0.05                                       # effort [authors' unit]
 
 @pytest.fixture(scope='module')
 def params(tmp_path_factory) -> str:
-    """The prototype file with torque constants, the hardware's ratio and 8 A drives."""
+    return prototype_params(tmp_path_factory.mktemp('validate') / 'params.yaml')
+
+
+def prototype_params(path: Path) -> str:
+    """The prototype file with torque constants, the hardware's ratio and 8 A drives, written
+    to path (also test_sensitivity's)."""
     text = (REPO / 'config' / 'dsdm_prototype.yaml').read_text()
     for key, value in (('r1', '23.2'), ('m1_torque_constant', '0.0302'),
                        ('m2_torque_constant', '0.0234'), ('m1_current_limit', '8.0'),
@@ -51,7 +56,6 @@ def params(tmp_path_factory) -> str:
         text, n = re.subn(rf'^(\s+{key}:)\s*[-0-9.e]+', rf'\g<1> {value}', text, count=1,
                           flags=re.M)
         assert n == 1, key
-    path = tmp_path_factory.mktemp('validate') / 'params.yaml'
     path.write_text(text)
     return str(path)
 

@@ -1215,11 +1215,36 @@ def compare(log, events, segs, traces, filt: list[dict], sim_at_log: dict,
 
 
 # ---- the whole validation ---------------------------------------------------------------------
+def scaled_plant(pp, scale: dict | None):
+    """pp with each plant.KEY of `scale` (KEY -> factor, with or without the 'plant.' prefix)
+    multiplied by its factor, validated; ValidateError for an unknown or non-numeric key, a
+    factor that is not finite and > 0, or a result the schema refuses."""
+    if not scale:
+        return pp
+    changes = {}
+    for key, factor in scale.items():
+        name = key[len('plant.'):] if key.startswith('plant.') else key
+        value = getattr(pp, name, None)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValidateError(f'plant.{name}: no numeric plant parameter of that name')
+        if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0.0):
+            raise ValidateError(f'plant.{name}: the factor must be finite and > 0, got {factor!r}')
+        changes[name] = float(value) * float(factor)
+    try:
+        return pp.replace(**changes)
+    except ParameterError as e:
+        raise ValidateError(f'the scaled plant: {e}') from None
+
+
 def run_validation(path: str, params: str, controller: str, lead: float | None = LEAD_S,
-                   namespace: str = '', say=lambda s: None, plot_dir: str | None = None) -> dict:
+                   namespace: str = '', say=lambda s: None, plot_dir: str | None = None,
+                   plant_scale: dict | None = None) -> dict:
     """Everything validate prints and writes, as one JSON-able dict; ValidateError. With
-    plot_dir, one figure per shift there too (validate_plot; their paths in 'plots')."""
+    plot_dir, one figure per shift there too (validate_plot; their paths in 'plots'). With
+    plant_scale (plant key -> factor), the profile's plant with those keys scaled
+    (scaled_plant; the sensitivity check's variants)."""
     pp, dp, sp = load_params(params)
+    pp = scaled_plant(pp, plant_scale)
     log = load_run(path, pp, namespace)
     events = hl.shift_events(log)
     med_gap = float(np.median(np.diff(log.t)))
