@@ -10,13 +10,12 @@ from __future__ import annotations
 import json
 import math
 
-import numpy as np
 import pytest
 
 from dsdm_sim_node import crossvalidate as X
 from dsdm_sim_node import sensitivity as S
 from dsdm_sim_node import validate as V
-from test_validate import prototype_params, synthetic_run
+from test_validate import cli_main, prototype_params, synthetic_log
 
 
 @pytest.fixture(scope='module')
@@ -27,20 +26,11 @@ def params(tmp_path_factory) -> str:
 @pytest.fixture(scope='module')
 def synthetic(params, tmp_path_factory):
     """test_validate's synthetic stiff run: (path of the log, time of the contact)."""
-    raw, contact = synthetic_run(params)
-    path = tmp_path_factory.mktemp('synthetic') / 'syn_stiff.npy'
-    np.save(path, raw)
-    return str(path), contact
+    return synthetic_log(params, tmp_path_factory)
 
 
 def _main(capsys, *args):
-    try:
-        rc = S.main(['sensitivity', *map(str, args)])
-    except SystemExit as e:          # argparse's usage errors
-        rc = e.code
-    out, err = capsys.readouterr()
-    assert 'Traceback' not in out + err
-    return rc, out, err
+    return cli_main(S.main, 'sensitivity', capsys, *args)
 
 
 def test_variants_are_the_product_of_the_leads_and_the_factors():
@@ -86,6 +76,7 @@ def test_a_plant_far_off_is_counted_outside_as_validate_judges_it(synthetic, par
     # each variant's counts are validate's own verdicts on that variant
     for row in res['variants']:
         own = V.run_validation(path, params, 'prototype', plant_scale=row['variant']['scale'])
+        assert own['plant_scale'] == row['variant']['scale']
         score = X.score(own)
         for d in ('down', 'up'):
             assert row[d]['within'] == score[d]['within']

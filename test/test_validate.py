@@ -154,20 +154,31 @@ def synthetic_run(params: str, env=None, seconds=1.1, f_push=F_PUSH, speed_loop=
 
 @pytest.fixture(scope='module')
 def synthetic(params, tmp_path_factory):
+    return synthetic_log(params, tmp_path_factory)
+
+
+def synthetic_log(params: str, tmp_path_factory) -> tuple[str, float]:
+    """(path, time of the first contact) of synthetic_run's stiff run saved as a log (also
+    test_sensitivity's)."""
     raw, contact = synthetic_run(params)
     path = tmp_path_factory.mktemp('synthetic') / 'syn_stiff.npy'
     np.save(path, raw)
     return str(path), contact
 
 
-def _main(capsys, *args):
+def cli_main(main, prog: str, capsys, *args):
+    """(exit code, stdout, stderr) of a tool's main([prog, *args]), never a traceback."""
     try:
-        rc = V.main(['validate', *map(str, args)])
+        rc = main([prog, *map(str, args)])
     except SystemExit as e:          # argparse's usage errors
         rc = e.code
     out, err = capsys.readouterr()
     assert 'Traceback' not in out + err
     return rc, out, err
+
+
+def _main(capsys, *args):
+    return cli_main(V.main, 'validate', capsys, *args)
 
 
 # ---- hardware == sim by construction --------------------------------------------------------

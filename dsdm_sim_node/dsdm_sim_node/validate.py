@@ -1334,6 +1334,8 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         summary[f'mean_abs_error_ms_{d}'] = _num(float(np.mean(e))) if e else None
     return {
         'source': log.source, 'input': os.path.abspath(path), 'params': os.path.abspath(params),
+        'plant_scale': {(k if k.startswith('plant.') else f'plant.{k}'): float(f)
+                        for k, f in (plant_scale or {}).items()},
         'controller': controller, 'rate_hz': rate, 'samples': len(log),
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
