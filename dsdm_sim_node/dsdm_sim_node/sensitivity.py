@@ -24,10 +24,10 @@ Exit codes (as the other tools): 0 done (whatever the figures), 1 an input or a 
 """
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import itertools
 import json
-import math
 import multiprocessing
 import os
 import sys
@@ -180,15 +180,11 @@ def format_report(res: dict) -> str:
 
 
 def _float_list(text: str) -> list[float]:
-    out = []
-    for part in text.split(','):
-        try:
-            x = float(part)
-        except ValueError:
-            raise ValueError(f'{part!r} is not a number') from None
-        if not (math.isfinite(x) and x > 0.0):
-            raise ValueError(f'{part!r} must be finite and > 0')
-        out.append(x)
+    """Comma-separated finite numbers > 0 (cli.positive_float each), none repeated."""
+    try:
+        out = [cli.positive_float(part) for part in text.split(',')]
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(str(e)) from None
     if len(set(out)) != len(out):
         raise ValueError(f'{text!r} repeats a value')
     return out
@@ -233,7 +229,7 @@ def main(argv=None) -> int:
         if not sep or not key:
             cli.error(PROG, f'--scale {item!r}: expected KEY=F,F,... (e.g. plant.i1=0.9,1)')
             return cli.EXIT_USAGE
-        key = key if key.startswith('plant.') else f'plant.{key}'
+        key = validate.plant_key(key)
         if key in scales:
             cli.error(PROG, f'--scale {key} given twice')
             return cli.EXIT_USAGE

@@ -1215,6 +1215,11 @@ def compare(log, events, segs, traces, filt: list[dict], sim_at_log: dict,
 
 
 # ---- the whole validation ---------------------------------------------------------------------
+def plant_key(key: str) -> str:
+    """'plant.NAME' of a plant key given with or without its section."""
+    return key if key.startswith('plant.') else f'plant.{key}'
+
+
 def scaled_plant(pp, scale: dict | None):
     """pp with each plant.KEY of `scale` (KEY -> factor, with or without the 'plant.' prefix)
     multiplied by its factor, validated; ValidateError for an unknown or non-numeric key, a
@@ -1223,7 +1228,7 @@ def scaled_plant(pp, scale: dict | None):
         return pp
     changes = {}
     for key, factor in scale.items():
-        name = key[len('plant.'):] if key.startswith('plant.') else key
+        name = plant_key(key)[len('plant.'):]
         value = getattr(pp, name, None)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValidateError(f'plant.{name}: no numeric plant parameter of that name')
@@ -1334,8 +1339,7 @@ def run_validation(path: str, params: str, controller: str, lead: float | None =
         summary[f'mean_abs_error_ms_{d}'] = _num(float(np.mean(e))) if e else None
     return {
         'source': log.source, 'input': os.path.abspath(path), 'params': os.path.abspath(params),
-        'plant_scale': {(k if k.startswith('plant.') else f'plant.{k}'): float(f)
-                        for k, f in (plant_scale or {}).items()},
+        'plant_scale': {plant_key(k): float(f) for k, f in (plant_scale or {}).items()},
         'controller': controller, 'rate_hz': rate, 'samples': len(log),
         'duration_s': round(float(log.t[-1]), 4),
         'law': {nm: getattr(law, nm) for nm in ('kp', 'ki', 'kp_hs', 'ki_hs', 'filter_rc')},
