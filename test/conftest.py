@@ -82,6 +82,18 @@ class Procs:
         _reap(p, grace)
         return p.returncode
 
+    def wait(self, p, timeout: float) -> int:
+        """p's exit status; if it is still running after `timeout` s, it is stopped (SIGINT
+        first: a node prints its summary) and the test fails with the tail of every log of the
+        test, so that a hang in CI says which process waited for what."""
+        try:
+            return p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            _reap(p)
+            logs = '\n'.join(f'--- {os.path.basename(self.logs[q.pid])} (exit {q.poll()}) ---\n'
+                             + self.log(q)[-3000:] for q in self.procs)
+            pytest.fail(f'{p.args[0]} still running after {timeout:g} s\n{logs}')
+
     def stop_all(self):
         for p in reversed(self.procs):
             if p.poll() is None:

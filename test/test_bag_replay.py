@@ -271,11 +271,23 @@ STATE_CLOCK_FIELDS = ('compute_time', 'cycle_period')   # wall-clock self-measur
 NOISE = ['-p', 'sim.encoder_noise_ticks:=1']
 
 
+# [s wall] the sim has finished by then (start-up, 1.25 s of sim time and the flush at its end
+# take < 5 s, here and in CI; the flush may take up to 20 s for a lagging recorder)
+RUN_S = 45.0
+
+
+class _SimStuck(Exception):
+    """The sim had not finished after RUN_S (the run's processes are stopped)."""
+
+
 def _lockstep_run(procs, ns, bag, source):
     """driver (feedback pacing, autostart off) + recorder + `source` publishing ns/dsdm/command
     first; once they have found each other the driver is configured and activated, and only
     then the sim starts (lockstep, stiff object, seeded encoder noise), so sample 0 is answered
-    by an active driver in every run. Returns the source's log when the sim has finished."""
+    by an active driver in every run. Returns the source's log when the sim has finished.
+    Raises _SimStuck if the sim is still running after RUN_S, waiting for the driver's
+    reader or re-sending sample 0 without an answer (a DDS discovery miss between fresh
+    participants on a loaded host, both ways: test_sim_node's _start_responder)."""
     from lifecycle_msgs.msg import Transition
 
     from tools.probe import Probe
@@ -307,7 +319,13 @@ def _lockstep_run(procs, ns, bag, source):
                        '--wait-for', '/clock=2', '--wait-for', 'dsdm/sim/truth=1',
                        '--ros-args', '-r', f'__ns:={ns}', *sim_params],
                       name='sim')
-    sim.wait(120)
+    deadline = time.monotonic() + RUN_S
+    while sim.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if sim.poll() is None:
+        for p in (sim, src, drv, rec):    # the sim first: SIGINT, it logs its summary
+            procs.stop(p)
+        raise _SimStuck(f'sim:\n{procs.log(sim)}\ndriver:\n{procs.log(drv)[-3000:]}')
     assert sim.returncode == 0, procs.log(sim)
     # the sim flushed at exit; the source and the driver flush theirs when they stop: then
     # nothing is in flight to the recorder, which drains its reader on SIGINT
@@ -315,6 +333,23 @@ def _lockstep_run(procs, ns, bag, source):
         procs.stop(p)
     assert procs.stop(rec) == 0, procs.log(rec)
     return procs.log(src)
+
+
+def _lockstep_run_once_more(procs, ns, bag, source):
+    """_lockstep_run(procs, ns, bag, source(ns)); after a _SimStuck, once more with fresh
+    processes in the namespace ns + '_retry' and a fresh bag (a second one fails).
+    Returns (the source's log, the namespace, the bag)."""
+    try:
+        return _lockstep_run(procs, ns, bag, source(ns)), ns, bag
+    except _SimStuck as e:
+        print(f'WARNING: the sim had not finished after {RUN_S:g} s, once more in a fresh '
+              f'namespace:\n{e}', file=sys.stderr)
+    ns, bag = ns + '_retry', bag.with_name(bag.name + '_retry')
+    try:
+        return _lockstep_run(procs, ns, bag, source(ns)), ns, bag
+    except _SimStuck as e:
+        raise AssertionError(f'the sim had not finished after {RUN_S:g} s, twice:\n{e}') \
+            from None
 
 
 def _states(bag, topic):
@@ -347,30 +382,28 @@ def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, 
     fast the source discovers the new sim's /clock (wall time), the one thing the two runs do
     not share; until T0 the commanded torque is 0 either way."""
     import sys as _sys
-    a, b = f'{namespace}/a', f'{namespace}/b'
     sched = tmp_path / 'schedule.yaml'
     sched.write_text(f'- {{t: 0.0, torque: 0.0, mode: 1}}\n- {{t: {T0}, torque: 0.02, mode: 1}}\n')
-    _lockstep_run(procs, a, tmp_path / 'run1',
-                  [_sys.executable, '-m', 'dsdm_sim_node.commander_node', '--schedule',
-                   str(sched), '--wait-subscribers', '2', '--lead', '2.0', '--ros-args', '-r',
-                   f'__ns:={a}',
-                   '-p', 'use_sim_time:=true'])
-    out = _lockstep_run(procs, b, tmp_path / 'run2',
-                        [executable('dsdm_driver', 'replay'), str(tmp_path / 'run1'),
-                         '--topics', f'{a}/dsdm/command', '--remap',
-                         f'{a}/dsdm/command:={b}/dsdm/command', '--follow-clock', '2.0',
-                         '--wait-for-subscribers', '30'])
+    _, a, bag1 = _lockstep_run_once_more(
+        procs, f'{namespace}/a', tmp_path / 'run1',
+        lambda ns: [_sys.executable, '-m', 'dsdm_sim_node.commander_node', '--schedule',
+                    str(sched), '--wait-subscribers', '2', '--lead', '2.0', '--ros-args', '-r',
+                    f'__ns:={ns}', '-p', 'use_sim_time:=true'])
+    out, b, bag2 = _lockstep_run_once_more(
+        procs, f'{namespace}/b', tmp_path / 'run2',
+        lambda ns: [executable('dsdm_driver', 'replay'), str(bag1), '--topics',
+                    f'{a}/dsdm/command', '--remap', f'{a}/dsdm/command:={ns}/dsdm/command',
+                    '--follow-clock', '2.0', '--wait-for-subscribers', '30'])
     assert 'following /clock' in out, out
-    s1, s2 = _states(tmp_path / 'run1', f'{a}/dsdm/state'), \
-        _states(tmp_path / 'run2', f'{b}/dsdm/state')
+    s1, s2 = _states(bag1, f'{a}/dsdm/state'), _states(bag2, f'{b}/dsdm/state')
     stamp = (lambda s: s['header']['stamp']['sec'] + s['header']['stamp']['nanosec'] * 1e-9)
     assert stamp(s1[0]) == stamp(s2[0]) == 0.0
     assert len(s1) == len(s2) == int(round((T0 + SPAN) * 1000)) + 1
     assert [stamp(x) for x in s1] == [stamp(y) for y in s2]
     from dsdm_driver.bag.reader import open_bag
-    for run, ns in (('run1', a), ('run2', b)):   # the whole truth too (the report uses it)
-        n = sum(1 for _ in open_bag(str(tmp_path / run)).messages([f'{ns}/dsdm/sim/truth']))
-        assert n == len(s1), (run, n, len(s1))
+    for bag, ns in ((bag1, a), (bag2, b)):   # the whole truth too (the report uses it)
+        n = sum(1 for _ in open_bag(str(bag)).messages([f'{ns}/dsdm/sim/truth']))
+        assert n == len(s1), (bag.name, n, len(s1))
     same = (lambda x, y: x == y or (x != x and y != y))
     diffs = {}
     for x, y in zip(s1, s2):
@@ -389,11 +422,11 @@ def test_command_replay_into_driver_and_sim_in_lockstep_reproduces_state(procs, 
     # bag's own messages give (the independent recomputation of test_bag_report)
     from dsdm_driver.bag.report import analyse
     from test_bag_report import _expected_from_messages
-    r1, r2 = analyse(str(tmp_path / 'run1')), analyse(str(tmp_path / 'run2'))
+    r1, r2 = analyse(str(bag1)), analyse(str(bag2))
     late = [e for e in r1['downshifts'] if e['request_time'] >= T0]
     assert len(late) == 1 and late == [e for e in r2['downshifts'] if e['request_time'] >= T0]
     assert late[0]['outcome'] == 'engaged' and late[0]['trigger'] == 'contact'
-    exp = [e for e in _expected_from_messages(tmp_path / 'run1', a)[0]
+    exp = [e for e in _expected_from_messages(bag1, a)[0]
            if e['request_time'] >= T0]
     for key in ('request_time', 'sync_time', 'engage_time', 'true_lock_time',
                 'm1_speed_at_engagement', 'contact_time', 'contact_to_hf'):

@@ -168,7 +168,7 @@ def test_three_joints_through_the_ros2_control_topics(procs, namespace, tmp_path
     plugin = _Plugin(probe.node, _commands)
     try:
         drv, sim = _start_robot(procs, namespace, robot, matched=_matched(probe, plugin))
-        rc = sim.wait(120)
+        rc = procs.wait(sim, 120)
         assert rc == 0, procs.log(sim)[-3000:]
         wait_for(lambda: probe.count('shoulder') and
                  probe.last('shoulder')[0].header.stamp.sec * 1e9 +
@@ -248,7 +248,7 @@ def test_the_plugins_default_threshold_stops_a_held_command_and_is_reported(proc
     try:
         drv, sim = _start_robot(procs, namespace, robot, steps=300,
                                 matched=_matched(probe, plugin))
-        assert sim.wait(120) == 0, procs.log(sim)[-3000:]
+        assert procs.wait(sim, 120) == 0, procs.log(sim)[-3000:]
         wait_for(lambda: 'trigger_joint_command_threshold' in procs.log(drv), 30,
                  what="the driver's warning about the stopped command stream (sent "
                       f"{len(plugin.sent)}, skipped {plugin.skipped}, last state "
@@ -277,7 +277,7 @@ def test_the_robot_wide_estop_takes_every_joint_to_its_fail_safe(procs, namespac
         drv, sim = _start_robot(procs, namespace, robot, steps=600,
                                 driver_args=('-p', 'driver.estop_all_joints:=true'),
                                 matched=_matched(probe, plugin))
-        assert sim.wait(120) == 0, procs.log(sim)[-3000:]
+        assert procs.wait(sim, 120) == 0, procs.log(sim)[-3000:]
         wait_for(lambda: all(probe.count(j) and probe.last(j)[0].phase == K.PHASE_FAULT
                              for j in JOINTS), 30, what='every joint faulted')
         last = {j: probe.last(j)[0] for j in JOINTS}

@@ -190,6 +190,10 @@ def test_effort_watchdog_zero_torque_and_brake(procs, ros_node, namespace):
     assert sum(m.m1_torque_applied > 0.0 for m in before) >= len(before) - 2
     assert msgs[-1].watchdog_trips == 1
     assert log.count('effort watchdog') == 1, log
+    # samples 100..299 stepped without an answer: counted, the first one logged
+    assert 'unanswered=200' in log, log
+    assert log.count('lockstep: no answer to sample 100 on dsdm/hw/effort within 0.005 s') == 1
+    assert log.count('lockstep: no answer to sample') == 1, log
 
 
 @pytest.mark.integration
@@ -340,6 +344,29 @@ def test_ctrl_c_while_waiting_for_a_driver_exits_0_without_traceback(procs, name
         sim.wait(20)
         log = procs.log(sim)
         assert sim.returncode == 0 and 'Traceback' not in log and 'error' not in log, log
+
+
+@pytest.mark.integration
+def test_a_lockstep_start_without_an_answer_says_so_once_and_runs_when_one_comes(procs,
+                                                                               namespace):
+    """A responder that is matched but never answers: after 2 s the sim says once which
+    effort topic it waits on and how many publishers it has (so a stuck start tells a discovery
+    miss, 0, from a driver that does not answer, 1); replaced by one that answers, the sim
+    says after how long and runs its steps, none of them unanswered."""
+    sim = procs.start(_sim_args(namespace, '--max-steps', '50'), name='sim')
+    mute = _responder(procs, namespace, '--answer-count', '0')
+    wait_for(lambda: 'no answer yet' in procs.log(sim) or sim.poll() is not None, 60,
+             what='the sim saying it has no answer')
+    log = procs.log(sim)
+    assert sim.poll() is None, log
+    assert 'lockstep: no answer yet on dsdm/hw/effort (1 publishers): sample 0 is re-sent' \
+        in log, log
+    procs.stop(mute)
+    _responder(procs, namespace)
+    assert procs.wait(sim, 60) == 0, procs.log(sim)
+    log = procs.log(sim)
+    assert log.count('no answer yet') == 1 and 'lockstep: answered after' in log, log
+    assert 'steps=50 ' in log and 'unanswered=0' in log, log
 
 
 @pytest.mark.integration

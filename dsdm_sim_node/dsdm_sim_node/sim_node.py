@@ -187,6 +187,7 @@ class SimJoint:
         self._truth_phase = 0
         self.effort = None            # lockstep: the answer to the current sample, once taken
         self.answered = False         # lockstep: an effort has answered one of its samples
+        self.unanswered = 0           # lockstep: samples stepped without an answer (timeout)
         self._effort_publishers = 0
 
     def _log(self, level, text):
@@ -430,8 +431,11 @@ class SimNode(Node):
         unacknowledged samples with it."""
         pubs = [p for j in self.joints for p in (j.pub_fb, j.pub_truth)] + [self.pub_clock]
         for topic in flush_publishers(self.context, pubs, timeout_s):
-            self.get_logger().warning(f'{topic}: not every reader acknowledged the last '
-                                      'samples before exit')
+            text = f'{topic}: not every reader acknowledged the last samples before exit'
+            if self.context.ok():
+                self.get_logger().warning(text)
+            else:                          # Ctrl-C shut the context down meanwhile
+                print(f'[dsdm_sim] {text}', file=sys.stderr)
 
     def request_stop(self):
         self.stop.set()
@@ -517,6 +521,8 @@ class SimNode(Node):
     def _lockstep(self):
         joints = self.joints
         self._wait_for_drivers()
+        if self.stop.is_set():             # stopped while waiting: no sample 0
+            return
         starting = True                    # until every joint's driver has answered once
         t_log = time.monotonic() + 2.0
         pending = []
@@ -534,6 +540,8 @@ class SimNode(Node):
             if pending:
                 self._wait_efforts(pending, min(0.1, self.lockstep_timeout) if starting
                                    else self.lockstep_timeout)
+                if not starting and not self.stop.is_set():
+                    self._count_unanswered(pending)
             if starting:
                 # until a joint's first answer, re-send its sample (discovery may still be
                 # going on); the lockstep starts when every joint has answered
@@ -542,14 +550,17 @@ class SimNode(Node):
                     if not self.stop.is_set():
                         for j in late:
                             j.resend_feedback()
-                        if len(joints) > 1 and time.monotonic() > t_log:
-                            self.get_logger().info('lockstep: no answer yet on '
-                                                   + ', '.join(j.effort_topic for j in late))
+                        if time.monotonic() > t_log:
+                            self._log_no_answer_yet(late)
                             t_log = float('inf')
                     continue
                 if all(j.answered or j.core.silent for j in joints):
                     starting = not all(j.answered for j in joints)
                     if not starting:
+                        if t_log == float('inf'):       # "no answer yet" was logged
+                            self.get_logger().info(
+                                'lockstep: answered after '
+                                f'{time.perf_counter() - self._t0:.1f} s (wall); running')
                         self._t0 = time.perf_counter()
             if self.stop.is_set():
                 break
@@ -558,6 +569,26 @@ class SimNode(Node):
                 j.effort = None
             self.steps += 1
             self._publish_samples()
+
+    def _log_no_answer_yet(self, late) -> None:
+        """Start-up without an answer for a while: which effort topics, and whether a driver's
+        effort publisher is matched at all (discovery), so a stuck start says why."""
+        topics = ', '.join(f'{j.effort_topic} ({j.sub_effort.get_publisher_count()} '
+                           'publishers)' for j in late)
+        self.get_logger().info(f'lockstep: no answer yet on {topics}: sample 0 is re-sent '
+                               'until a driver answers it')
+
+    def _count_unanswered(self, late) -> None:
+        """The joints of `late` step without an answer to their sample: counted (the summary's
+        `unanswered`), the first one of each joint logged (a driver that died or stopped
+        answering slows the run to one sample per sim.lockstep_timeout)."""
+        for j in late:
+            j.unanswered += 1
+            if j.unanswered == 1:
+                self.get_logger().warning(
+                    f'lockstep: no answer to sample {j.core.seq} on {j.effort_topic} within '
+                    f'{self.lockstep_timeout:g} s (wall): stepping without it; the summary '
+                    'counts them (unanswered)')
 
     def _realtime(self):
         from dsdm_driver import rt
@@ -613,14 +644,15 @@ def _summary(node: SimNode, say) -> None:
     print(f'[sim] steps={steps} wall={wall:.6f} rate={rate:.1f} '
           f'sent_feedback={node.sent_feedback} sent_truth={node.sent_truth} '
           f'sent_clock={node.sent_clock} restarts={sum(c.restarts for c in cores)} '
-          f'dropped={sum(c.dropped_samples for c in cores)}', flush=True)
+          f'dropped={sum(c.dropped_samples for c in cores)} '
+          f'unanswered={sum(j.unanswered for j in joints)}', flush=True)
     if node.actuators:
         for j in joints:
             c = j.core
             print(f'[sim:{j.name}] sent_feedback={j.sent_feedback} sent_truth={j.sent_truth} '
                   f'efforts={c.efforts} late={c.late_efforts} bad={c.bad_efforts} '
                   f'watchdog_trips={c.watchdog_trips} restarts={c.restarts} '
-                  f'dropped={c.dropped_samples}', flush=True)
+                  f'dropped={c.dropped_samples} unanswered={j.unanswered}', flush=True)
 
 
 def main(argv=None):
