@@ -358,7 +358,7 @@ def test_use_sim_time_follows_the_sims_clock_and_can_be_turned_off(pair_factory)
     def stamps():
         return [stamp(m) for m in pr.messages('diagnostics')
                 if any(s.hardware_id == ns for s in m.status)]
-    assert pair.sim.wait(120) == 0, pair.logs()
+    assert pair.procs.wait(pair.sim, 120) == 0, pair.logs()
     pr.sync()
     sim = stamps()
     # the timer runs in the executor thread, some sim steps after its sim second (the lockstep

@@ -76,8 +76,7 @@ def test_four_pairs_isolated_and_one_recorder_loses_nothing(procs, namespace, tm
                      '-p', f'sim.publish_clock:={"true" if i == 0 else "false"}']
             sims.append(procs.start(args, name=f'sim{i}'))
         for s in sims:
-            s.wait(180)
-            assert s.returncode == 0, procs.log(s)[-3000:]
+            assert procs.wait(s, 180) == 0, procs.log(s)[-3000:]
         # nothing left in flight to the recorder: the sims flushed at exit, the commands are
         # acknowledged, and each driver flushes its efforts and states when it stops
         probe.stop_playing()
