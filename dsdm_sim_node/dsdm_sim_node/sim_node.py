@@ -540,8 +540,8 @@ class SimNode(Node):
             if pending:
                 self._wait_efforts(pending, min(0.1, self.lockstep_timeout) if starting
                                    else self.lockstep_timeout)
-                if not starting and not self.stop.is_set():
-                    self._count_unanswered(pending)
+                if pending and not starting and not self.stop.is_set():
+                    self._count_unanswered(pending)    # left without an answer
             if starting:
                 # until a joint's first answer, re-send its sample (discovery may still be
                 # going on); the lockstep starts when every joint has answered
