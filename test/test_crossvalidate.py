@@ -71,7 +71,7 @@ def test_score_counts_per_direction_and_lists_the_shifts_outside():
     np.testing.assert_allclose(sc['up']['sum_abs_error_ms'], 1.0 + 7.0, atol=0.05)
     assert sc['down']['outside'] == [{'t_command': 1.97, 'hardware_ms': 64.5, 'sim_ms': 40.4}]
     assert [o['t_command'] for o in sc['up']['outside']] == [4.0]
-    tot = X._total([sc, sc])
+    tot = X.total([sc, sc])
     assert tot['down'] == {'within': 4, 'judged': 6, 'sum_abs_error_ms': round(2 * 29.1, 1)}
     assert (tot['unjudged'], tot['glitched']) == (2, 2)
 

@@ -165,10 +165,7 @@ def test_three_joints_in_one_lockstep_process(procs, namespace, ros):
         assert not shared.successful and 'a.sim.effort_timeout' in shared.reason, shared.reason
 
         ans = _Answerer(probe.node, namespace, {'a': 0.0, 'b': 0.02, 'c': 0.0})
-        try:
-            rc = sim.wait(60)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f'sim did not finish {steps} steps:\n{procs.log(sim)}')
+        rc = procs.wait(sim, 60)     # still running: fails with its log
         ans.stop()
         log = procs.log(sim)
         assert rc == 0, log

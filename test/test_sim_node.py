@@ -129,11 +129,7 @@ def _run_lockstep(procs, node, ns, steps, sim_params=(), responder_args=(), time
              what='sim truth publisher')
     assert sim.poll() is None, procs.log(sim)
     resp = _start_responder(procs, ns, sim, rec, responder_args)
-    try:
-        rc = sim.wait(timeout)
-    except subprocess.TimeoutExpired:
-        raise AssertionError(f'sim did not finish {steps} steps:\n{procs.log(sim)}\n'
-                             f'responder:\n{procs.log(resp)}')
+    rc = procs.wait(sim, timeout)     # still running: fails with the sim's and responder's logs
     rec.stop()
     procs.stop(resp)
     assert rc == 0, procs.log(sim)

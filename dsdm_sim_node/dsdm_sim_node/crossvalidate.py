@@ -143,13 +143,14 @@ def run(logs: list[str], out_dir: str, base: str | None, sets: list[str],
         row = {'log': nm, 'held_out': check(path, held), 'in_sample': check(path, everyone)}
         rows.append(row)
         say(format_row(row))
-    totals = {k: _total([r[k] for r in rows]) for k in ('held_out', 'in_sample')}
+    totals = {k: total([r[k] for r in rows]) for k in ('held_out', 'in_sample')}
     return {'logs': names, 'rows': rows, 'totals': totals,
             'criterion': {'down': f'within {DOWN_REL:.0%} or {DOWN_ABS_MS:g} ms, the larger',
                           'up': f'within {UP_ABS_MS:g} ms'}}
 
 
-def _total(scores: list[dict]) -> dict:
+def total(scores: list[dict]) -> dict:
+    """The sum of several score() results (several logs)."""
     out = {k: sum(s[k] for s in scores) for k in ('unjudged', 'glitched')}
     for d in ('down', 'up'):
         out[d] = {k: sum(s[d][k] for s in scores)

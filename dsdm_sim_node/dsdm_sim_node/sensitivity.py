@@ -64,14 +64,15 @@ def judge(result: dict) -> list[dict]:
 
 
 def _one(task):
-    """One replay (a worker's job): (log, variant index, judged shifts or None, error or None)."""
+    """One replay (a worker's job): (log, variant index, judged shifts or None, its
+    crossvalidate.score or None, error or None)."""
     path, params, controller, k, v = task
     try:
         res = validate.run_validation(path, params, controller, lead=v['lead'],
                                       plant_scale=v['scale'])
     except validate.ValidateError as e:
-        return path, k, None, str(e)
-    return path, k, judge(res), None
+        return path, k, None, None, str(e)
+    return path, k, judge(res), crossvalidate.score(res), None
 
 
 class SensitivityError(Exception):
@@ -87,23 +88,20 @@ def run(logs: list[str], params: str, controller: str, vs: list[dict], jobs: int
     if not vs:
         raise SensitivityError('no variant to run')
     tasks = [(p, params, controller, k, v) for k, v in enumerate(vs) for p in logs]
-    results = {}
+    results, scores = {}, {}
     rows = []
 
     def collect(done):
         # in task order (variant by variant): a variant's line as soon as its last log is in
-        for path, k, shifts, err in done:
+        for path, k, shifts, score, err in done:
             if err is not None:
                 raise SensitivityError(f'validate {path} ({label(vs[k])}): {err}')
-            results[(path, k)] = shifts
+            results[(path, k)], scores[(path, k)] = shifts, score
             if path != logs[-1]:
                 continue
-            count = {d: {'within': 0, 'judged': 0} for d in ('down', 'up')}
-            for p in logs:
-                for s in results[(p, k)]:
-                    if s['within'] is not None:
-                        count[s['direction']]['judged'] += 1
-                        count[s['direction']]['within'] += int(s['within'])
+            tot = crossvalidate.total([scores[(p, k)] for p in logs])
+            count = {d: {'within': tot[d]['within'], 'judged': tot[d]['judged']}
+                     for d in ('down', 'up')}
             rows.append({'variant': vs[k], **count})
             say(f"  {k:2d}  {label(vs[k]):40s} down {count['down']['within']}/"
                 f"{count['down']['judged']}, up {count['up']['within']}/"
